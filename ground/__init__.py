@@ -1,0 +1,1 @@
+"""quadswarm ground package."""

@@ -1,0 +1,1 @@
+"""quadswarm protocol package."""
