@@ -1,0 +1,425 @@
+"""The coordination controller of Section IV (exact design), corrected per ERRATA.md.
+
+Stage 1 (Section IV-A) computes, for aircraft i, the bounded thrust f_i (42), the collision
+avoiding Omega_i (35) with beta (31), Phi_i (38) and the desired roll/pitch (44)-(45). It is
+written over second-order jets (:mod:`ground.jets`), so f, Phi, Omega and alpha come with
+their exact first and second time derivatives along the closed loop.
+
+Stage 2 (Section IV-B) computes the torque tau_i (58, corrected) from the error quaternion
+z (51), Psibar (59, errata item 3), omegabar (61) and tau_ie (63).
+
+What aircraft i reads (and nothing else): its own state, its own reference (eta_id and
+derivatives up to 4th order, psi_id up to 2nd) and its neighbours' position, velocity,
+acceleration and jerk — the :class:`NeighbourStates` input. Neighbours with chi_ij >= b have
+beta = beta' = beta'' = beta''' = 0 (Remark 4.2) and are skipped after one dot product.
+
+Accelerations and jerks depend on stage-1 results of every aircraft, so a swarm evaluation
+runs stage 1 in three passes (see :func:`swarm_stage1`): order 0 gives every f_j and thus
+every acceleration, order 1 every fdot_j and thus every jerk, order 2 everything. A jet's
+order k depends only on inputs of order <= k, so each pass is exact for the orders it keeps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ground import jets as jt
+from ground.preliminaries import beta_derivatives
+from sitl.quaternion import (
+    R1,
+    cross,
+    matTvec,
+    matvec,
+    quat_conjugate,
+    quat_from_euler,
+    quat_multiply,
+)
+
+_JIT = {"cache": True}
+
+# Layout of one aircraft's stage-1 result row (jets are 3 consecutive floats: x, x', x'').
+S1_F = 0  # f (42) jet
+S1_PHI = 3  # Phi (38): 3 components x 3 orders
+S1_OMEGA = 12  # Omega (35): 3 x 3
+S1_D = 21  # Delta_i + v_ie * v_ie, the diagonal of (38): 3 x 3
+S1_ALPHA = 30  # alpha_phi, alpha_theta, alpha_psi: 3 x 3
+S1_REP = 39  # repulsive force -sum_j beta'_ij eta_ij (Fig. 3A), 3
+S1_BETA = 42  # sum_j beta_ij (enters V1 (33))
+S1_W = 43  # 2 K eta_ie + Delta_i v_ie (enters V1 (33)), 3
+S1_CHI_MIN = 46  # smallest chi_ij over neighbours (inf without any)
+S1_GUARD = 47  # number of neighbours where the finite guard replaced chi (flyable only)
+S1_ACTIVE = 48  # number of neighbours with chi_ij < b (repulsion active)
+S1_SIZE = 49
+
+# Layout of one aircraft's stage-2 diagnostics row.
+D_V2 = 0  # attitude and rate-error terms of V2 (60)
+D_ATT_ERR = 1  # attitude error angle, rad
+D_WBAR = 2  # omegabar (61), 3
+D_WBAR_DOT = 5  # d/dt omegabar, 3
+D_VT_B = 8  # R1(z)^T vartheta, 3
+D_VT_B_DOT = 11  # d/dt (R1(z)^T vartheta), 3
+DIAG_SIZE = 14
+
+
+@dataclass(frozen=True)
+class NeighbourStates:
+    """Everything aircraft i may know of the others: (M,3) arrays in the paper's earth frame."""
+
+    position_m: np.ndarray
+    velocity_m_s: np.ndarray
+    acceleration_m_s2: np.ndarray
+    jerk_m_s3: np.ndarray
+
+    @classmethod
+    def empty(cls) -> NeighbourStates:
+        z = np.zeros((0, 3))
+        return cls(z, z, z, z)
+
+
+@dataclass(frozen=True)
+class GainArrays:
+    """Section IV gains in the form the kernels take. chi_floor > a turns on the finite
+    guard of the flyable controller; the exact design has chi_floor = -inf."""
+
+    K: np.ndarray
+    C1: np.ndarray
+    c2: float
+    Gamma: np.ndarray
+    d: float
+    a: float
+    b: float
+    chi_floor: float = -math.inf
+
+    @classmethod
+    def from_gains(cls, gains, chi_floor: float = -math.inf) -> GainArrays:
+        return cls(
+            K=np.asarray(gains.K, dtype=float), C1=np.asarray(gains.C1, dtype=float),
+            c2=float(gains.c2), Gamma=np.asarray(gains.Gamma, dtype=float),
+            d=float(gains.d), a=float(gains.a), b=float(gains.b), chi_floor=chi_floor,
+        )
+
+
+@njit(**_JIT)
+def _jet(arr: np.ndarray, k: int) -> jt.Jet:
+    return (arr[k], arr[k + 1], arr[k + 2])
+
+
+@njit(**_JIT)
+def _put(arr: np.ndarray, k: int, v: jt.Jet) -> None:
+    arr[k] = v[0]
+    arr[k + 1] = v[1]
+    arr[k + 2] = v[2]
+
+
+@njit(**_JIT)
+def stage1(
+    p: np.ndarray, v: np.ndarray, acc: np.ndarray, jerk: np.ndarray,
+    nb_p: np.ndarray, nb_v: np.ndarray, nb_a: np.ndarray, nb_j: np.ndarray, skip: int,
+    eta_d: np.ndarray, psi_d: np.ndarray, m: float, g: float,
+    K: np.ndarray, C1: np.ndarray, d: float, a: float, b: float, chi_floor: float,
+    out: np.ndarray,
+) -> None:
+    """Stage 1 of aircraft i with exact time derivatives; writes a row of layout ``S1_*``.
+
+    p, v, acc, jerk: own position and its derivatives (3,). nb_*: neighbours (M,3); row
+    ``skip`` is aircraft i itself when the whole swarm is passed (-1: none).
+    eta_d: (5,3) own reference and its derivatives; psi_d: (3,) yaw reference jet.
+
+    eta_1ie, v_1ie (19); Delta_i (27); chi_ij (26); beta (31); Omega_i (35); Phi_i (38);
+    f_i (42); alpha_phi (44); alpha_theta (45); alpha_psi = psi_id (22).
+    """
+    # Tracking errors (19) as jets: e = (e, e', e''), ve = (ve, ve', ve'').
+    e = np.empty((3, 3))
+    ve = np.empty((3, 3))
+    gi = np.empty((3, 3))  # Delta_i v_ie, componentwise ve + 0.5 ve^3
+    for k in range(3):
+        e[k, 0] = p[k] - eta_d[0, k]
+        e[k, 1] = v[k] - eta_d[1, k]
+        e[k, 2] = acc[k] - eta_d[2, k]
+        ve[k, 0] = v[k] - eta_d[1, k]
+        ve[k, 1] = acc[k] - eta_d[2, k]
+        ve[k, 2] = jerk[k] - eta_d[3, k]
+        vk = (ve[k, 0], ve[k, 1], ve[k, 2])
+        gk = jt.add(vk, jt.scale(jt.mul(jt.mul(vk, vk), vk), 0.5))
+        gi[k, 0], gi[k, 1], gi[k, 2] = gk
+
+    # Omega_i (35): attractive part, then the pairwise repulsion.
+    Om = np.empty((3, 3))
+    for k in range(3):
+        Om[k, 0] = 2.0 * K[k] * e[k, 0] + gi[k, 0]
+        Om[k, 1] = 2.0 * K[k] * e[k, 1] + gi[k, 1]
+        Om[k, 2] = 2.0 * K[k] * e[k, 2] + gi[k, 2]
+        out[S1_W + k] = Om[k, 0]
+    rep = np.zeros(3)
+    beta_sum = 0.0
+    chi_min = math.inf
+    n_guard = 0
+    n_active = 0
+    for j in range(nb_p.shape[0]):
+        if j == skip:
+            continue
+        # chi_ij (26) at order 0 first: most pairs stop here (Remark 4.2).
+        chi0 = 0.0
+        for k in range(3):
+            eij = p[k] - nb_p[j, k]
+            vje = nb_v[j, k] - eta_d[1, k]
+            gj = vje + 0.5 * vje * vje * vje
+            chi0 += eij * (K[k] * eij + gi[k, 0] - gj)
+        if chi0 < chi_min:
+            chi_min = chi0
+        if chi0 >= b:
+            continue
+        n_active += 1
+        chi = (0.0, 0.0, 0.0)
+        eta_ij = np.empty((3, 3))
+        for k in range(3):
+            ek = (p[k] - nb_p[j, k], v[k] - nb_v[j, k], acc[k] - nb_a[j, k])
+            eta_ij[k, 0], eta_ij[k, 1], eta_ij[k, 2] = ek
+            vj = (nb_v[j, k] - eta_d[1, k], nb_a[j, k] - eta_d[2, k], nb_j[j, k] - eta_d[3, k])
+            gj = jt.add(vj, jt.scale(jt.mul(jt.mul(vj, vj), vj), 0.5))
+            inner = jt.sub(jt.add(jt.scale(ek, K[k]), (gi[k, 0], gi[k, 1], gi[k, 2])), gj)
+            chi = jt.add(chi, jt.mul(ek, inner))
+        if chi[0] < chi_floor:
+            # Finite guard (flyable controller only): beta is held at its value at the floor.
+            n_guard += 1
+            b0, b1, b2, b3 = beta_derivatives(chi_floor, d, a, b)
+            bp = (b1, 0.0, 0.0)
+        else:
+            b0, b1, b2, b3 = beta_derivatives(chi[0], d, a, b)
+            bp = (b1, b2 * chi[1], b3 * chi[1] * chi[1] + b2 * chi[2])
+        beta_sum += b0
+        for k in range(3):
+            ek = (eta_ij[k, 0], eta_ij[k, 1], eta_ij[k, 2])
+            t = jt.mul(bp, ek)
+            Om[k, 0] += t[0]
+            Om[k, 1] += t[1]
+            Om[k, 2] += t[2]
+            rep[k] -= t[0]
+
+    # Phi_i (38) and the diagonal D = Delta_i + v_ie * v_ie.
+    Phi = np.empty((3, 3))
+    for k in range(3):
+        vk = (ve[k, 0], ve[k, 1], ve[k, 2])
+        Dk = jt.shift(jt.scale(jt.mul(vk, vk), 1.5), 1.0)
+        _put(out, S1_D + 3 * k, Dk)
+        Omk = (Om[k, 0], Om[k, 1], Om[k, 2])
+        _put(out, S1_OMEGA + 3 * k, Omk)
+        num = jt.sub(jt.scale(vk, -2.0 * K[k]), jt.scale(jt.tanh(Omk), C1[k]))
+        acc_d = (eta_d[2, k], eta_d[3, k], eta_d[4, k])
+        Phk = jt.scale(jt.add(acc_d, jt.div(num, Dk)), m)
+        if k == 2:
+            Phk = jt.shift(Phk, m * g)
+        Phi[k, 0], Phi[k, 1], Phi[k, 2] = Phk
+        _put(out, S1_PHI + 3 * k, Phk)
+
+    P1 = (Phi[0, 0], Phi[0, 1], Phi[0, 2])
+    P2 = (Phi[1, 0], Phi[1, 1], Phi[1, 2])
+    P3 = (Phi[2, 0], Phi[2, 1], Phi[2, 2])
+    f = jt.sqrt(jt.add(jt.add(jt.mul(P1, P1), jt.mul(P2, P2)), jt.mul(P3, P3)))  # (42)
+    _put(out, S1_F, f)
+    psi = (psi_d[0], psi_d[1], psi_d[2])
+    sp, cp = jt.sin(psi), jt.cos(psi)
+    a_phi = jt.asin(jt.div(jt.sub(jt.mul(sp, P1), jt.mul(cp, P2)), f))  # (44)
+    a_theta = jt.atan(jt.div(jt.add(jt.mul(cp, P1), jt.mul(sp, P2)), P3))  # (45)
+    _put(out, S1_ALPHA, a_phi)
+    _put(out, S1_ALPHA + 3, a_theta)
+    _put(out, S1_ALPHA + 6, psi)  # (22)
+    out[S1_REP:S1_REP + 3] = rep
+    out[S1_BETA] = beta_sum
+    out[S1_CHI_MIN] = chi_min
+    out[S1_GUARD] = n_guard
+    out[S1_ACTIVE] = n_active
+
+
+@njit(**_JIT)
+def desired_attitude(s1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """alpha_q (24) and its body-frame rate vartheta (49) with d/dt vartheta.
+
+    vartheta = W(alpha_phi, alpha_theta) d/dt alpha_eta2 with W the matrix of (49); its
+    derivative by the product rule from the second-order jets of alpha.
+    """
+    ph, ph1, ph2 = s1[S1_ALPHA], s1[S1_ALPHA + 1], s1[S1_ALPHA + 2]
+    th, th1, th2 = s1[S1_ALPHA + 3], s1[S1_ALPHA + 4], s1[S1_ALPHA + 5]
+    ps, ps1, ps2 = s1[S1_ALPHA + 6], s1[S1_ALPHA + 7], s1[S1_ALPHA + 8]
+    alpha_q = quat_from_euler(ph, th, ps)
+    sf, cf = math.sin(ph), math.cos(ph)
+    st, ct = math.sin(th), math.cos(th)
+    vt = np.array([
+        ph1 - st * ps1,
+        cf * th1 + ct * sf * ps1,
+        -sf * th1 + ct * cf * ps1,
+    ])
+    vt_dot = np.array([
+        ph2 - ct * th1 * ps1 - st * ps2,
+        -sf * ph1 * th1 + cf * th2 + (-st * th1 * sf + ct * cf * ph1) * ps1 + ct * sf * ps2,
+        -cf * ph1 * th1 - sf * th2 + (-st * th1 * cf - ct * sf * ph1) * ps1 + ct * cf * ps2,
+    ])
+    return alpha_q, vt, vt_dot
+
+
+@njit(**_JIT)
+def error_quaternion(alpha_q: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """z = conj(alpha_q) (x) q, which is exactly (51) (errata item 6: not Q of (54))."""
+    return quat_multiply(quat_conjugate(alpha_q), q)
+
+
+@njit(**_JIT)
+def B_matrix(z: np.ndarray) -> np.ndarray:
+    """B(z) of errata item 3: R1(z) e3 - e3 = B(z) zbar, so Psi0 = 0 in (59)."""
+    return 2.0 * np.array([[z[3], z[0], 0.0], [-z[0], z[3], 0.0], [-z[1], -z[2], 0.0]])
+
+
+@njit(**_JIT)
+def stage2_exact(
+    s1: np.ndarray, q: np.ndarray, w: np.ndarray, m: float, J: np.ndarray,
+    c2: float, Gamma: np.ndarray, out_diag: np.ndarray,
+) -> tuple[float, np.ndarray]:
+    """Exact stage 2: total thrust f (42) and torque tau (58, corrected).
+
+    z (51); omega_e = omega - R1(z)^T vartheta (errata item 2); Psibar (59, errata item 3);
+    omegabar (61) with Psi0 = 0; tau_ie (63); tau = omega x J omega
+    + J (d/dt(R1(z)^T vartheta) + tau_ie) (errata items 1-2). out_diag (DIAG_SIZE) receives
+    the attitude part of V2 (60), (z0-1)^2 + |zbar|^2 + 0.5 omegatilde^T Gamma^-1 omegatilde;
+    the attitude error angle; omegabar and its derivative; R1(z)^T vartheta and its
+    derivative (the last four for the derivative tests and the logs).
+    """
+    alpha_q, vt, vt_dot = desired_attitude(s1)
+    z = error_quaternion(alpha_q, q)
+    z0 = z[0]
+    zb = z[1:4]
+    Rz = R1(z)
+    vt_b = matTvec(Rz, vt)  # desired rate in the body frame
+    w_e = w - vt_b
+    z0_dot = -0.5 * (zb[0] * w_e[0] + zb[1] * w_e[1] + zb[2] * w_e[2])  # (55)
+    zb_dot = 0.5 * (z0 * w_e + cross(zb, w_e))
+    z_dot = np.array([z0_dot, zb_dot[0], zb_dot[1], zb_dot[2]])
+
+    f, f1 = s1[S1_F], s1[S1_F + 1]
+    y = np.empty(3)
+    y_dot = np.empty(3)
+    for k in range(3):
+        Dk, Dk1 = s1[S1_D + 3 * k], s1[S1_D + 3 * k + 1]
+        Ok, Ok1 = s1[S1_OMEGA + 3 * k], s1[S1_OMEGA + 3 * k + 1]
+        y[k] = Dk * Ok
+        y_dot[k] = Dk1 * Ok + Dk * Ok1
+    Ra = R1(alpha_q)
+    B = B_matrix(z)
+    B_dot = B_matrix(z_dot)
+    RaTy = matTvec(Ra, y)
+    # d/dt Ra^T = -S(vartheta) Ra^T since alpha_q' = R2(alpha_q) vartheta (48).
+    RaTy_dot = -cross(vt, RaTy) + matTvec(Ra, y_dot)
+    Psi = (f / m) * matTvec(B, RaTy)  # (59)
+    Psi_dot = (f1 / m) * matTvec(B, RaTy) + (f / m) * (
+        matTvec(B_dot, RaTy) + matTvec(B, RaTy_dot)
+    )
+    wbar = -(0.5 + c2) * zb - Psi  # (61), Psi0 = 0
+    wbar_dot = -(0.5 + c2) * zb_dot - Psi_dot
+    w_tilde = w_e - wbar
+    tau_ie = wbar_dot - Gamma * Gamma * w_tilde - Gamma * zb  # (63)
+    vt_b_dot = matTvec(Rz, vt_dot) - cross(w, vt_b)
+    Jw = matvec(J, w)
+    tau = cross(w, Jw) + matvec(J, vt_b_dot + tau_ie)  # (58) corrected
+    out_diag[0] = (z0 - 1.0) ** 2 + zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2 + 0.5 * (
+        w_tilde[0] ** 2 / Gamma[0] + w_tilde[1] ** 2 / Gamma[1] + w_tilde[2] ** 2 / Gamma[2]
+    )
+    out_diag[1] = 2.0 * math.acos(min(1.0, abs(z0)))
+    out_diag[2:5] = wbar
+    out_diag[5:8] = wbar_dot
+    out_diag[8:11] = vt_b
+    out_diag[11:14] = vt_b_dot
+    return f, tau
+
+
+@njit(**_JIT)
+def swarm_stage1(
+    P: np.ndarray, V: np.ndarray, Q: np.ndarray, W: np.ndarray, f_cap: np.ndarray,
+    eta_d: np.ndarray, psi_d: np.ndarray, mass: np.ndarray, g: float,
+    K: np.ndarray, C1: np.ndarray, d: float, a: float, b: float, chi_floor: float,
+    S1: np.ndarray, ACC: np.ndarray, JERK: np.ndarray,
+) -> None:
+    """Stage 1 of every aircraft in three passes (module docstring), centralised.
+
+    Aircraft i only sees row i of P, V, Q, W and of its reference plus neighbour positions,
+    velocities, accelerations and jerks. The thrust that produces an aircraft's acceleration
+    is its stage-1 f, limited to ``f_cap[i]`` (inf for the exact design's ideal rotors; a
+    capped thrust has zero rate).
+    Fills S1 (N, S1_SIZE) and the accelerations/jerks ACC, JERK (N,3).
+    """
+    n = P.shape[0]
+    ACC[:] = 0.0
+    JERK[:] = 0.0
+    for order in range(3):
+        for i in range(n):
+            stage1(P[i], V[i], ACC[i], JERK[i], P, V, ACC, JERK, i, eta_d[i], psi_d[i],
+                   mass[i], g, K, C1, d, a, b, chi_floor, S1[i])
+        if order == 2:
+            break
+        for i in range(n):
+            R = R1(Q[i])
+            fa, fa_dot = S1[i, S1_F], S1[i, S1_F + 1]
+            if fa > f_cap[i]:
+                fa, fa_dot = f_cap[i], 0.0
+            if order == 0:
+                for k in range(3):
+                    ACC[i, k] = fa / mass[i] * R[k, 2]
+                ACC[i, 2] -= g
+            else:
+                # jerk = (fdot R e3 + f R (omega x e3)) / m
+                we3 = np.array([W[i, 1], -W[i, 0], 0.0])
+                Rwe3 = matvec(R, we3)
+                for k in range(3):
+                    JERK[i, k] = (fa_dot * R[k, 2] + fa * Rwe3[k]) / mass[i]
+
+
+@njit(**_JIT)
+def exact_closed_loop(
+    X: np.ndarray, eta_d: np.ndarray, psi_d: np.ndarray, mass: np.ndarray, J: np.ndarray,
+    L: np.ndarray, E: np.ndarray, g: float,
+    K: np.ndarray, C1: np.ndarray, c2: float, Gamma: np.ndarray, d: float, a: float, b: float,
+    S1: np.ndarray, ROTOR: np.ndarray, DIAG: np.ndarray,
+) -> None:
+    """Evaluate the exact controller of every aircraft on swarm state X (N,13).
+
+    Writes S1 (stage-1 rows), ROTOR (N,4) rotor thrusts by (67), DIAG (N, DIAG_SIZE) as in
+    :func:`stage2_exact`.
+    """
+    n = X.shape[0]
+    P = X[:, 0:3].copy()
+    V = X[:, 3:6].copy()
+    Q = np.empty((n, 4))
+    for i in range(n):
+        q = X[i, 6:10]
+        Q[i] = q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    W = X[:, 10:13].copy()
+    ACC = np.empty((n, 3))
+    JERK = np.empty((n, 3))
+    f_cap = np.full(n, math.inf)
+    swarm_stage1(P, V, Q, W, f_cap, eta_d, psi_d, mass, g, K, C1, d, a, b,
+                 -math.inf, S1, ACC, JERK)
+    for i in range(n):
+        f, tau = stage2_exact(S1[i], Q[i], W[i], mass[i], J[i], c2, Gamma, DIAG[i])
+        ROTOR[i] = allocate_rotors(f, tau, L[i], E[i])
+
+
+@njit(**_JIT)
+def allocate_rotors(f: float, tau: np.ndarray, L: float, E: float) -> np.ndarray:
+    """Rotor allocation (67): the exact inverse of (3)."""
+    s13 = 0.25 * (f - tau[2] / E)
+    s24 = 0.25 * (f + tau[2] / E)
+    return np.array([s13 - 0.5 * tau[1] / L, s24 - 0.5 * tau[0] / L,
+                     s13 + 0.5 * tau[1] / L, s24 + 0.5 * tau[0] / L])
+
+
+def lyapunov_V1(S1: np.ndarray) -> float:
+    """V1 of (33) from the stage-1 rows: 0.5 (sum |2K e + Delta v_e|^2 + sum_ij beta_ij)."""
+    w = S1[:, S1_W:S1_W + 3]
+    return 0.5 * (float(np.sum(w * w)) + float(np.sum(S1[:, S1_BETA])))
+
+
+def lyapunov_V2(S1: np.ndarray, DIAG: np.ndarray) -> float:
+    """V2 of (60): V1 plus each aircraft's attitude and rate-error terms."""
+    return lyapunov_V1(S1) + float(np.sum(DIAG[:, D_V2]))
