@@ -33,7 +33,13 @@ def bounded_law(x1: float, x2: float, k: float, c: float) -> float:
 
     u = (-k x2 - c sigma(k x1 + (1 + 0.5 x2^2) x2)) / (1 + 1.5 x2^2); |u| <= 0.5 k + c.
     """
-    return (-k * x2 - c * sigma(k * x1 + (1.0 + 0.5 * x2 * x2) * x2)) / (1.0 + 1.5 * x2 * x2)
+    den = 1.0 + 1.5 * x2 * x2
+    if math.isinf(den):  # |x2| > ~1e154: u -> 0 like 1/x2; avoid inf - inf inside sigma
+        return -k / (1.5 * x2)
+    arg = k * x1 + (1.0 + 0.5 * x2 * x2) * x2
+    if math.isnan(arg):  # opposite infinities: the saturation is bounded either way
+        arg = 0.0
+    return (-k * x2 - c * sigma(arg)) / den
 
 
 @njit(**_JIT)
@@ -72,12 +78,14 @@ def beta_derivatives(chi: float, d: float, a: float, b: float) -> tuple[float, f
     if u > 700.0:  # exp overflow: the barrier is numerically infinite here
         return math.inf, -math.inf, math.inf, -math.inf
     e = d * math.exp(u)
-    u1 = -1.0 / (tau * tau) - 1.0 / (r * r)
-    u2 = 2.0 / tau**3 - 2.0 / r**3
-    u3 = -6.0 / tau**4 - 6.0 / r**4
+    # Chain-rule factors s = dtau/dchi applied before exp(u) so values near the overflow
+    # limit stay finite.
+    u1 = (-1.0 / (tau * tau) - 1.0 / (r * r)) * s
+    u2 = (2.0 / tau**3 - 2.0 / r**3) * s * s
+    u3 = (-6.0 / tau**4 - 6.0 / r**4) * s * s * s
     return (
         e,
-        e * u1 * s,
-        e * (u1 * u1 + u2) * s * s,
-        e * (u1 * u1 * u1 + 3.0 * u1 * u2 + u3) * s * s * s,
+        e * u1,
+        e * (u1 * u1 + u2),
+        e * (u1 * u1 * u1 + 3.0 * u1 * u2 + u3),
     )
