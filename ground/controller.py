@@ -326,7 +326,7 @@ def stage2_exact(
     out_diag[0] = (z0 - 1.0) ** 2 + zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2 + 0.5 * (
         w_tilde[0] ** 2 / Gamma[0] + w_tilde[1] ** 2 / Gamma[1] + w_tilde[2] ** 2 / Gamma[2]
     )
-    out_diag[1] = 2.0 * math.acos(min(1.0, abs(z0)))
+    out_diag[1] = 2.0 * math.atan2(math.sqrt(zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2), abs(z0))
     out_diag[2:5] = wbar
     out_diag[5:8] = wbar_dot
     out_diag[8:11] = vt_b

@@ -65,68 +65,53 @@ def _nearest_2pi(a: float, ref: float) -> float:
 
 
 def continuous_euler(quats: np.ndarray, initial_euler_rad: np.ndarray | None) -> np.ndarray:
-    """Euler angles ``(rows, 3)`` (roll, pitch, yaw; rad) along a continuous branch.
+    """Euler angles ``(rows, 3)`` (roll, pitch, yaw; rad) for the plots.
 
     Convention: ZYX angles with ``R1 = Rz(psi) Ry(theta) Rx(phi)`` as in the paper's (5).
     Every attitude has two ZYX triples modulo 2*pi, the principal one ``(phi, theta, psi)``
-    with ``|theta| <= pi/2`` and ``(phi + pi, pi - theta, psi + pi)``. At each sample both
-    are considered, each angle is shifted by the multiple of 2*pi nearest to the previous
-    sample's value, and the candidate closest (Euclidean, in rad) to the previous sample's
-    triple is kept. The first sample is compared with ``initial_euler_rad`` if given (so a
-    run started at the paper's (120, -120, 30) deg for aircraft 1 is drawn from there, not
-    from the principal (-60, -60, -150) deg); without it the branch starts at the principal
-    triple.
-
-    At gimbal lock (``|cos theta| < 1e-6``) roll and yaw are not separately defined; there
-    the previous roll is kept and yaw is taken from the defined combination (psi - phi at
-    theta = +pi/2, psi + phi at theta = -pi/2), so the branch passes the singularity
-    smoothly. The result may leave (-pi, pi]; it is not wrapped.
+    with ``|theta| <= pi/2`` and ``(phi + pi, pi - theta, psi + pi)``. The plots use the
+    principal triple, except that a run whose ``initial_euler_rad`` is not principal
+    (|theta0| > pi/2) starts on that branch and follows it continuously (at each sample the
+    candidate nearest the previous one) until the pitch has passed closest to +-pi/2
+    (within ~11 deg, ``|cos theta| < 0.2``), where both branches meet; from there on the
+    principal triple is used. So aircraft 1 of the paper, started at (120, -120, 30) deg,
+    shows its pitch going from -120 deg through -90 deg to 0, as the paper describes. Roll
+    and yaw are wrapped into (-pi, pi]: an aircraft that tumbles shows jumps of 2 pi.
     """
     q = np.asarray(quats, dtype=float)
     if q.ndim != 2 or q.shape[1] != 4:
         raise ValueError(f"quats must have shape (rows, 4), got {q.shape}")
     rows = q.shape[0]
-    out = np.empty((rows, 3))
     if rows == 0:
-        return out
+        return np.empty((0, 3))
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    princ = principal_euler(q)
-    # R[0,1] and R[1,1] of R1(q): what survives at gimbal lock
-    r01 = 2.0 * (q[:, 1] * q[:, 2] - q[:, 0] * q[:, 3])
-    r11 = q[:, 0] ** 2 - q[:, 1] ** 2 + q[:, 2] ** 2 - q[:, 3] ** 2
-    cos_theta = np.cos(princ[:, 1])
+    out = principal_euler(q)
     if initial_euler_rad is None:
-        prev = princ[0].copy()
-    else:
-        prev = np.asarray(initial_euler_rad, dtype=float).reshape(3).copy()
+        return out
+    prev = np.asarray(initial_euler_rad, dtype=float).reshape(3).copy()
     pi = math.pi
+    if abs(math.cos(prev[1])) > 0.0 and math.cos(prev[1]) >= 0.0:
+        return out  # a principal initial triple: principal throughout
+    last_cos = math.inf
     for i in range(rows):
-        phi, theta, psi = princ[i]
+        phi, theta, psi = out[i]
         if not (math.isfinite(phi) and math.isfinite(theta) and math.isfinite(psi)):
-            out[i] = np.nan  # keep the previous branch for the next finite sample
             continue
-        pp, pt, py = prev
-        if abs(cos_theta[i]) < 1e-6:
-            t = _nearest_2pi(math.copysign(pi / 2, theta), pt)
-            # theta = +pi/2: R01 = sin(phi - psi), R11 = cos(phi - psi)
-            # theta = -pi/2: R01 = -sin(phi + psi), R11 = cos(phi + psi)
-            if math.sin(t) > 0:
-                y = pp - math.atan2(r01[i], r11[i])
-            else:
-                y = math.atan2(-r01[i], r11[i]) - pp
-            best = (pp, t, _nearest_2pi(y, py))
-        else:
-            best = None
-            best_d = math.inf
-            for a, b, c in ((phi, theta, psi), (phi + pi, pi - theta, psi + pi)):
-                a = _nearest_2pi(a, pp)
-                b = _nearest_2pi(b, pt)
-                c = _nearest_2pi(c, py)
-                d = (a - pp) ** 2 + (b - pt) ** 2 + (c - py) ** 2
-                if d < best_d:
-                    best, best_d = (a, b, c), d
-        out[i] = best
+        c = abs(math.cos(theta))
+        if c < 0.2 and c > last_cos:
+            break  # closest to the lock was the previous sample: principal from here on
+        last_cos = c
+        best, best_d = None, math.inf
+        for a, b, c in ((phi, theta, psi), (phi + pi, pi - theta, psi + pi)):
+            a, b, c = (_nearest_2pi(a, prev[0]), _nearest_2pi(b, prev[1]),
+                       _nearest_2pi(c, prev[2]))
+            d = (a - prev[0]) ** 2 + (b - prev[1]) ** 2 + (c - prev[2]) ** 2
+            if d < best_d:
+                best, best_d = (a, b, c), d
         prev = np.asarray(best)
+        out[i] = prev
+    out[:, 0] = (out[:, 0] + pi) % _TWO_PI - pi
+    out[:, 2] = (out[:, 2] + pi) % _TWO_PI - pi
     return out
 
 

@@ -1,0 +1,101 @@
+"""``quadswarm bench sim``: sim-seconds per wall-second of the in-process simulations.
+
+Measured in one run on the current machine, so the ratios between rows are meaningful even
+when the machine is shared; absolute numbers move with load. Numba compilation is done (or
+loaded from its cache) before any timing starts.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ground.scenario import generate_sphere_scenario, load_scenario, with_overrides
+from ground.simulate import SwarmModel, run_exact, run_fixed_step
+from sitl.dynamics import rk4_step
+
+
+def _warm_up() -> None:
+    s = load_scenario("paper")
+    run_exact(s, duration_s=0.01, progress=False)
+    run_fixed_step(load_scenario("gentle"), duration_s=0.02, progress=False)
+
+
+def _exact_row(label: str, scenario, duration: float) -> dict:
+    r = run_exact(scenario, duration_s=duration, progress=False)
+    s = r.summary
+    return {
+        "case": label, "mode": "exact", "n_aircraft": s["n_aircraft"],
+        "sim_s": s["duration_s"], "wall_s": s["wall_time_s"],
+        "sim_s_per_wall_s": s["real_time_factor"],
+        "steps": s["integrator"]["steps"],
+        "wall_us_per_step": 1e6 * s["wall_time_s"] / max(1, s["integrator"]["steps"]),
+    }
+
+
+def _physics_row(n: int, seconds: float) -> dict:
+    """Raw RK4 physics stepping of n aircraft at 1 kHz with held hover thrusts."""
+    s = generate_sphere_scenario(n) if n > 6 else load_scenario("paper")
+    m = SwarmModel(s, ideal=False)
+    a = m.air
+    X = m.initial_states()
+    cmd = np.tile((0.25 * a.mass_kg * m.g)[:, None], (1, 4))
+    motor = cmd.copy()
+    frozen = np.zeros(n, dtype=np.bool_)
+    steps = int(seconds * 1000)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        X, motor = rk4_step(X, motor, cmd, 1e-3, a.mass_kg, a.inertia_kg_m2, a.inertia_inv,
+                            a.arm_length_m, a.yaw_coefficient_m, a.motor_time_constant_s,
+                            m.g, frozen)
+    wall = time.perf_counter() - t0
+    return {"case": f"RK4 physics 1 kHz, N={n}", "mode": "physics", "n_aircraft": n,
+            "sim_s": seconds, "wall_s": wall, "sim_s_per_wall_s": seconds / wall}
+
+
+def _fixed_row(label: str, scenario, duration: float) -> dict:
+    r = run_fixed_step(scenario, duration_s=duration, progress=False)
+    s = r.summary
+    return {"case": label, "mode": "fixed-step", "n_aircraft": s["n_aircraft"],
+            "sim_s": s["duration_s"], "wall_s": s["wall_time_s"],
+            "sim_s_per_wall_s": s["real_time_factor"]}
+
+
+def bench_sim(quick: bool = False) -> dict:
+    """Run the benchmark set, print a table, return the rows."""
+    _warm_up()
+    rows = []
+    paper = load_scenario("paper")
+    rows.append(_exact_row("paper, exact, full" if not quick else "paper, exact, 5 s",
+                           paper, 5.0 if quick else paper.duration_s))
+    horizon = 2.0 if quick else 20.0
+    for n in (6, 12, 24):
+        s = paper if n == 6 else generate_sphere_scenario(n)
+        rows.append(_exact_row(f"exact, first {horizon:.0f} s, N={n}", s, horizon))
+    gentle = load_scenario("gentle")
+    rows.append(_fixed_row("fixed-step (exact ctrl, ZOH 250 Hz), gentle",
+                           gentle, 5.0 if quick else 30.0))
+    for n in (6, 12, 24):
+        rows.append(_physics_row(n, 2.0 if quick else 10.0))
+    rows.extend(_extra_rows(quick))
+    _print(rows)
+    return {"rows": rows}
+
+
+def _extra_rows(quick: bool) -> list[dict]:
+    """Hook for benchmark rows that later modules add (flyable fixed-step runs)."""
+    return []
+
+
+def _print(rows: list[dict]) -> None:
+    print(f"{'case':<52} {'N':>3} {'sim s':>8} {'wall s':>8} {'sim s / wall s':>15}")
+    for r in rows:
+        print(f"{r['case']:<52} {r['n_aircraft']:>3} {r['sim_s']:>8.2f} {r['wall_s']:>8.2f} "
+              f"{r['sim_s_per_wall_s']:>15.2f}")
+    exact = [r for r in rows if r["mode"] == "exact" and "wall_us_per_step" in r]
+    for r in exact:
+        print(f"  {r['case']}: {r['steps']} adaptive steps, {r['wall_us_per_step']:.0f} us/step")
+
+
+__all__ = ["bench_sim", "with_overrides"]

@@ -1,0 +1,118 @@
+"""The ``quadswarm`` command line.
+
+    quadswarm sim --scenario paper --exact --out DIR [--duration S] [--quiet]
+    quadswarm sim --scenario paper --out DIR            (fixed-step run)
+    quadswarm plot DIR
+    quadswarm bench sim [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _add_sim(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="run a scenario in one process (centralised)")
+    p.add_argument("--scenario", required=True, help="scenario name (scenarios/NAME.toml) or path")
+    p.add_argument("--out", required=True, type=Path, help="output directory")
+    p.add_argument("--exact", action="store_true",
+                   help="exact continuous-time closed loop (reference quality, ideal rotors)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    p.add_argument("--rtol", type=float, default=None, help="exact mode: relative tolerance")
+    p.add_argument("--atol", type=float, default=None, help="exact mode: absolute tolerance")
+    p.add_argument("--method", choices=["RK45", "DOP853"], default=None,
+                   help="exact mode: adaptive integrator")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from ground.outputs import write_outputs
+    from ground.scenario import load_scenario
+    from ground.simulate import run_exact, run_fixed_step
+
+    scenario = load_scenario(args.scenario)
+    progress = False if args.quiet else None
+    if args.exact:
+        result = run_exact(scenario, duration_s=args.duration, method=args.method,
+                           rtol=args.rtol, atol=args.atol, progress=progress)
+    else:
+        result = run_fixed_step(scenario, duration_s=args.duration, progress=progress)
+    paths = write_outputs(result, args.out, plots=not args.no_plots)
+    s = result.summary
+    print(_headline(s))
+    print(f"outputs: {', '.join(str(p) for p in paths.values())}")
+    return 0
+
+
+def _headline(s: dict) -> str:
+    err = max(s["final_position_error_m"])
+    yaw = max(s["final_yaw_error_rad"])
+    return (
+        f"{s['scenario']} [{s['mode']}] {s['duration_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
+        f"({s['real_time_factor']:.2f}x real time): collision={s['collision']}, "
+        f"min separation {s['min_separation_m']:.3f} m (aircraft {s['min_separation_pair']} at "
+        f"t={s['min_separation_time_s']:.2f} s), max final position error {err:.3g} m, "
+        f"max final yaw error {yaw:.3g} rad, rotor thrust "
+        f"[{s['rotor_thrust_min_N']:.4g}, {s['rotor_thrust_max_N']:.4g}] N, "
+        f"max V2 increase {s['max_V2_increase']:.3g} of V2(0)"
+    )
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from ground.plots import redraw
+
+    for p in redraw(args.dir):
+        print(p)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from ground.bench import bench_sim
+
+    if args.what == "sim":
+        report = bench_sim(quick=args.quick)
+    else:  # pragma: no cover - argparse restricts choices
+        raise SystemExit(f"unknown benchmark {args.what}")
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="quadswarm", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_sim(sub)
+    p = sub.add_parser("plot", help="redraw the figures of an output directory from its log")
+    p.add_argument("dir", type=Path)
+    p = sub.add_parser("bench", help="benchmarks (print sim-seconds per wall-second)")
+    p.add_argument("what", choices=["sim"])
+    p.add_argument("--quick", action="store_true", help="short horizons (smoke test)")
+    p.add_argument("--json", type=Path, default=None, help="also write the report as JSON")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from ground.scenario import ScenarioError
+
+    try:
+        handler = {"sim": _cmd_sim, "plot": _cmd_plot, "bench": _cmd_bench}[args.command]
+        return handler(args)
+    except ScenarioError as exc:
+        print(f"quadswarm: scenario error: {exc}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as exc:
+        print(f"quadswarm: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("quadswarm: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
