@@ -20,6 +20,7 @@ def _warm_up() -> None:
     s = load_scenario("paper")
     run_exact(s, duration_s=0.01, progress=False)
     run_fixed_step(load_scenario("gentle"), duration_s=0.02, progress=False)
+    run_fixed_step(s, duration_s=0.02, progress=False)
 
 
 def _exact_row(label: str, scenario, duration: float) -> dict:
@@ -74,8 +75,8 @@ def bench_sim(quick: bool = False) -> dict:
         s = paper if n == 6 else generate_sphere_scenario(n)
         rows.append(_exact_row(f"exact, first {horizon:.0f} s, N={n}", s, horizon))
     gentle = load_scenario("gentle")
-    rows.append(_fixed_row("fixed-step (exact ctrl, ZOH 250 Hz), gentle",
-                           gentle, 5.0 if quick else 30.0))
+    rows.append(_fixed_row("fixed-step exact ctrl (ZOH 250 Hz), gentle",
+                           gentle, 5.0 if quick else 60.0))
     for n in (6, 12, 24):
         rows.append(_physics_row(n, 2.0 if quick else 10.0))
     rows.extend(_extra_rows(quick))
@@ -84,8 +85,16 @@ def bench_sim(quick: bool = False) -> dict:
 
 
 def _extra_rows(quick: bool) -> list[dict]:
-    """Hook for benchmark rows that later modules add (flyable fixed-step runs)."""
-    return []
+    """The fixed-step flyable runs: the paper scenario end to end, then N = 6, 12, 24."""
+    paper = load_scenario("paper")
+    rows = [_fixed_row("fixed-step flyable 250 Hz / RK4 1 kHz, paper, full", paper,
+                       10.0 if quick else paper.duration_s)]
+    horizon = 5.0 if quick else 60.0
+    for n in (6, 12, 24):
+        s = paper if n == 6 else generate_sphere_scenario(n)
+        rows.append(_fixed_row(f"fixed-step flyable, first {horizon:.0f} s, N={n}", s,
+                               horizon))
+    return rows
 
 
 def _print(rows: list[dict]) -> None:

@@ -1,7 +1,9 @@
 """The ``quadswarm`` command line.
 
     quadswarm sim --scenario paper --exact --out DIR [--duration S] [--quiet]
-    quadswarm sim --scenario paper --out DIR            (fixed-step run)
+    quadswarm sim --scenario paper --out DIR            (fixed-step run, flyable controller)
+    quadswarm sweep --scenario paper --seeds 20 --out DIR
+    quadswarm degrade --scenario paper --out DIR
     quadswarm plot DIR
     quadswarm bench sim [--quick]
 """
@@ -27,6 +29,46 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
                    help="exact mode: adaptive integrator")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_overrides(p)
+
+
+def _add_overrides(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("fixed-step overrides (default: the scenario file's values)")
+    g.add_argument("--controller", choices=["exact", "flyable"], default=None)
+    g.add_argument("--airframe", choices=["ideal", "realistic"], default=None,
+                   help="ideal: signed unbounded rotors; realistic: rotors in [min, max]")
+    g.add_argument("--motor-lag", type=float, nargs="?", const=0.02, default=None,
+                   metavar="S", help="first-order motor time constant (flag alone: 0.02 s)")
+    g.add_argument("--control-rate", type=float, default=None, metavar="HZ")
+    g.add_argument("--rotor-max", type=float, default=None, metavar="N",
+                   help="maximum thrust per rotor")
+
+
+def apply_overrides(scenario, args: argparse.Namespace):
+    """The scenario with the command line's fixed-step overrides, re-checked."""
+    import dataclasses
+
+    from ground.scenario import check_scenario, with_overrides
+
+    changes: dict = {}
+    if args.controller:
+        changes["controller"] = args.controller
+    if args.control_rate:
+        changes["control_rate_hz"] = args.control_rate
+    air: dict = {}
+    if args.airframe:
+        air["model"] = args.airframe
+    if args.motor_lag is not None:
+        air["motor_time_constant_s"] = args.motor_lag
+    if args.rotor_max is not None:
+        air["rotor_thrust_max_n"] = args.rotor_max
+    if air:
+        changes["airframes"] = tuple(dataclasses.replace(a, **air) for a in scenario.airframes)
+    if not changes:
+        return scenario
+    out = with_overrides(scenario, **changes)
+    check_scenario(out)
+    return out
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
@@ -34,7 +76,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from ground.scenario import load_scenario
     from ground.simulate import run_exact, run_fixed_step
 
-    scenario = load_scenario(args.scenario)
+    scenario = apply_overrides(load_scenario(args.scenario), args)
     progress = False if args.quiet else None
     if args.exact:
         result = run_exact(scenario, duration_s=args.duration, method=args.method,
@@ -48,9 +90,42 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from ground.outputs import write_summary
+    from ground.scenario import load_scenario
+    from ground.studies import sweep
+
+    scenario = apply_overrides(load_scenario(args.scenario), args)
+    rep = sweep(scenario, args.seeds, args.out, jobs=args.jobs, duration_s=args.duration,
+                max_tilt_deg=args.max_tilt, jitter_m=args.jitter, first_seed=args.first_seed)
+    write_summary(args.out / "sweep.json", rep)
+    return 0 if rep["worst"]["collisions"] == 0 else 1
+
+
+def _cmd_degrade(args: argparse.Namespace) -> int:
+    from ground.outputs import write_summary
+    from ground.scenario import load_scenario
+    from ground.studies import degrade
+
+    rows = degrade(load_scenario(args.scenario), args.out, jobs=args.jobs,
+                   duration_s=args.duration)
+    write_summary(args.out / "degrade.json", {"rows": rows})
+    return 0
+
+
 def _headline(s: dict) -> str:
     err = max(s["final_position_error_m"])
     yaw = max(s["final_yaw_error_rad"])
+    extra = ""
+    if s["mode"] == "fixed-step":
+        last_sat = max([t for t in s["saturation_last_s"] if t is not None], default=None)
+        under = s["attitude_under_5deg_s"]
+        extra = (f", controller {s['controller']} on {s['airframe']} rotors at "
+                 f"{s['control_rate_hz']:g} Hz, max body rate "
+                 f"{max(s['max_body_rate_rad_s']):.2f} rad/s, last rotor saturation "
+                 f"{'none' if last_sat is None else f't={last_sat:.3f} s'}, guard steps "
+                 f"{sum(s['guard_steps'])}, attitude error < 5 deg after "
+                 f"{['-' if u is None else round(u, 3) for u in under]} s")
     return (
         f"{s['scenario']} [{s['mode']}] {s['duration_s']:.1f} s in {s['wall_time_s']:.1f} s wall "
         f"({s['real_time_factor']:.2f}x real time): collision={s['collision']}, "
@@ -58,7 +133,7 @@ def _headline(s: dict) -> str:
         f"t={s['min_separation_time_s']:.2f} s), max final position error {err:.3g} m, "
         f"max final yaw error {yaw:.3g} rad, rotor thrust "
         f"[{s['rotor_thrust_min_N']:.4g}, {s['rotor_thrust_max_N']:.4g}] N, "
-        f"max V2 increase {s['max_V2_increase']:.3g} of V2(0)"
+        f"max V2 increase {s['max_V2_increase']:.3g} of V2(0)" + extra
     )
 
 
@@ -87,6 +162,20 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_sim(sub)
+    for name, helptext in (("sweep", "random initial attitudes and positions, one run per seed"),
+                           ("degrade", "lower control rates and weaker rotors: where it breaks")):
+        p = sub.add_parser(name, help=helptext)
+        p.add_argument("--scenario", required=True)
+        p.add_argument("--out", required=True, type=Path)
+        p.add_argument("--duration", type=float, default=None)
+        p.add_argument("--jobs", type=int, default=2, help="parallel runs")
+        if name == "sweep":
+            p.add_argument("--seeds", type=int, default=20)
+            p.add_argument("--first-seed", type=int, default=0)
+            p.add_argument("--max-tilt", type=float, default=120.0, metavar="DEG")
+            p.add_argument("--jitter", type=float, default=2.0, metavar="M",
+                           help="uniform position jitter per axis")
+            _add_overrides(p)
     p = sub.add_parser("plot", help="redraw the figures of an output directory from its log")
     p.add_argument("dir", type=Path)
     p = sub.add_parser("bench", help="benchmarks (print sim-seconds per wall-second)")
@@ -101,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     from ground.scenario import ScenarioError
 
     try:
-        handler = {"sim": _cmd_sim, "plot": _cmd_plot, "bench": _cmd_bench}[args.command]
+        handler = {"sim": _cmd_sim, "plot": _cmd_plot, "bench": _cmd_bench,
+                   "sweep": _cmd_sweep, "degrade": _cmd_degrade}[args.command]
         return handler(args)
     except ScenarioError as exc:
         print(f"quadswarm: scenario error: {exc}", file=sys.stderr)

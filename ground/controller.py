@@ -184,10 +184,16 @@ def stage1(
             inner = jt.sub(jt.add(jt.scale(ek, K[k]), (gi[k, 0], gi[k, 1], gi[k, 2])), gj)
             chi = jt.add(chi, jt.mul(ek, inner))
         if chi[0] < chi_floor:
-            # Finite guard (flyable controller only): beta is held at its value at the floor.
+            # Finite guard (flyable controller only): below the floor beta is continued by
+            # its cubic Taylor polynomial at the floor, so beta' stays C^2 and keeps growing
+            # in magnitude as chi falls, but is finite where (31) is infinite.
             n_guard += 1
             b0, b1, b2, b3 = beta_derivatives(chi_floor, d, a, b)
-            bp = (b1, 0.0, 0.0)
+            dl = chi[0] - chi_floor
+            b0 = b0 + b1 * dl + 0.5 * b2 * dl * dl + b3 * dl * dl * dl / 6.0
+            c1 = b2 + b3 * dl
+            bp = (b1 + b2 * dl + 0.5 * b3 * dl * dl, c1 * chi[1],
+                  b3 * chi[1] * chi[1] + c1 * chi[2])
         else:
             b0, b1, b2, b3 = beta_derivatives(chi[0], d, a, b)
             bp = (b1, b2 * chi[1], b3 * chi[1] * chi[1] + b2 * chi[2])
@@ -414,12 +420,21 @@ def allocate_rotors(f: float, tau: np.ndarray, L: float, E: float) -> np.ndarray
                      s13 + 0.5 * tau[1] / L, s24 + 0.5 * tau[0] / L])
 
 
+@njit(**_JIT)
 def lyapunov_V1(S1: np.ndarray) -> float:
     """V1 of (33) from the stage-1 rows: 0.5 (sum |2K e + Delta v_e|^2 + sum_ij beta_ij)."""
-    w = S1[:, S1_W:S1_W + 3]
-    return 0.5 * (float(np.sum(w * w)) + float(np.sum(S1[:, S1_BETA])))
+    v = 0.0
+    for i in range(S1.shape[0]):
+        for k in range(3):
+            v += S1[i, S1_W + k] ** 2
+        v += S1[i, S1_BETA]
+    return 0.5 * v
 
 
+@njit(**_JIT)
 def lyapunov_V2(S1: np.ndarray, DIAG: np.ndarray) -> float:
     """V2 of (60): V1 plus each aircraft's attitude and rate-error terms."""
-    return lyapunov_V1(S1) + float(np.sum(DIAG[:, D_V2]))
+    v = lyapunov_V1(S1)
+    for i in range(DIAG.shape[0]):
+        v += DIAG[i, D_V2]
+    return v

@@ -19,8 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from sitl.quaternion import R1, R2, matvec
-
 _JIT = {"cache": True}
 
 STATE_SIZE = 13
@@ -86,31 +84,52 @@ def thrust_and_torque(rotor_n: np.ndarray, L: float, E: float) -> tuple[float, n
 
 
 @njit(**_JIT)
+def rigid_body_rhs_into(
+    x: np.ndarray, rotor_n: np.ndarray, m: float, J: np.ndarray, Jinv: np.ndarray,
+    L: float, E: float, g: float, out: np.ndarray,
+) -> None:
+    """Write the time derivative of one aircraft's 13-state under rotor thrusts, (1)-(3).
+
+    Scalar code without temporaries: this is the innermost loop of every simulation. The
+    quaternion is normalised before use so integrator drift of |q| never changes the
+    physics.
+    """
+    f1, f2, f3, f4 = rotor_n[0], rotor_n[1], rotor_n[2], rotor_n[3]
+    f = f1 + f2 + f3 + f4
+    tx, ty, tz = (f4 - f2) * L, (f3 - f1) * L, (f2 - f1 + f4 - f3) * E  # (3)
+    nq = 1.0 / math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
+    q0, q1, q2, q3 = x[6] * nq, x[7] * nq, x[8] * nq, x[9] * nq
+    p, q, r = x[10], x[11], x[12]
+    out[0] = x[3]
+    out[1] = x[4]
+    out[2] = x[5]
+    a = f / m  # thrust along the body z axis, R1(q) e3 = third column of (2)
+    out[3] = a * 2.0 * (q1 * q3 + q0 * q2)
+    out[4] = a * 2.0 * (q2 * q3 - q0 * q1)
+    out[5] = a * (q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3) - g
+    out[6] = 0.5 * (-q1 * p - q2 * q - q3 * r)  # R2(q) omega
+    out[7] = 0.5 * (q0 * p - q3 * q + q2 * r)
+    out[8] = 0.5 * (q3 * p + q0 * q - q1 * r)
+    out[9] = 0.5 * (-q2 * p + q1 * q + q0 * r)
+    jx = J[0, 0] * p + J[0, 1] * q + J[0, 2] * r
+    jy = J[1, 0] * p + J[1, 1] * q + J[1, 2] * r
+    jz = J[2, 0] * p + J[2, 1] * q + J[2, 2] * r
+    mx = tx - (q * jz - r * jy)  # tau - omega x J omega
+    my = ty - (r * jx - p * jz)
+    mz = tz - (p * jy - q * jx)
+    out[10] = Jinv[0, 0] * mx + Jinv[0, 1] * my + Jinv[0, 2] * mz
+    out[11] = Jinv[1, 0] * mx + Jinv[1, 1] * my + Jinv[1, 2] * mz
+    out[12] = Jinv[2, 0] * mx + Jinv[2, 1] * my + Jinv[2, 2] * mz
+
+
+@njit(**_JIT)
 def rigid_body_rhs(
     x: np.ndarray, rotor_n: np.ndarray, m: float, J: np.ndarray, Jinv: np.ndarray,
     L: float, E: float, g: float,
 ) -> np.ndarray:
-    """Time derivative of one aircraft's 13-state under rotor thrusts, (1)-(3).
-
-    The quaternion is normalised before use so that integrator drift of |q| never
-    changes the physics.
-    """
+    """Time derivative of one aircraft's 13-state under rotor thrusts, (1)-(3)."""
     out = np.empty(STATE_SIZE)
-    q = x[6:10]
-    q = q / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    w = x[10:13]
-    f, tau = thrust_and_torque(rotor_n, L, E)
-    R = R1(q)
-    out[0:3] = x[3:6]
-    out[3] = f / m * R[0, 2]
-    out[4] = f / m * R[1, 2]
-    out[5] = f / m * R[2, 2] - g
-    out[6:10] = matvec(R2(q), w)
-    Jw = matvec(J, w)
-    gyro = np.array(
-        [w[1] * Jw[2] - w[2] * Jw[1], w[2] * Jw[0] - w[0] * Jw[2], w[0] * Jw[1] - w[1] * Jw[0]]
-    )
-    out[10:13] = matvec(Jinv, tau - gyro)
+    rigid_body_rhs_into(x, rotor_n, m, J, Jinv, L, E, g, out)
     return out
 
 
@@ -120,10 +139,9 @@ def swarm_rhs(
     L: np.ndarray, E: np.ndarray, g: float,
 ) -> np.ndarray:
     """(N,13) derivative of the swarm under held rotor thrusts (N,4)."""
-    n = X.shape[0]
     out = np.empty_like(X)
-    for i in range(n):
-        out[i] = rigid_body_rhs(X[i], rotor_n[i], mass[i], J[i], Jinv[i], L[i], E[i], g)
+    for i in range(X.shape[0]):
+        rigid_body_rhs_into(X[i], rotor_n[i], mass[i], J[i], Jinv[i], L[i], E[i], g, out[i])
     return out
 
 

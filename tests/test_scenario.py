@@ -59,12 +59,12 @@ def test_paper_loads_with_section_v_values() -> None:
     s = load_scenario("paper")
     assert s.name == "paper" and s.source == PAPER
     assert s.n_aircraft == 6 and s.g == 9.81 and s.duration_s == 180.0
-    assert s.controller == "exact"
+    assert s.controller == "flyable"  # --exact selects the exact design
     assert (s.physics_rate_hz, s.control_rate_hz, s.output_rate_hz) == (1000.0, 250.0, 50.0)
     for af in s.airframes:
         assert af.mass_kg == 0.5 and af.arm_length_m == 0.25 and af.yaw_coefficient_m == 0.05
         np.testing.assert_array_equal(af.inertia_kg_m2, np.diag([0.005, 0.005, 0.009]))
-        assert af.model == "ideal" and af.rotor_thrust_max_n == 4.0
+        assert af.model == "realistic" and af.rotor_thrust_max_n == 4.0
     g = s.gains
     np.testing.assert_array_equal(g.K, [0.25] * 3)
     np.testing.assert_array_equal(g.C1, [0.5] * 3)
