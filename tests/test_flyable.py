@@ -190,3 +190,13 @@ def test_sweep_writes_its_table(tmp_path):
     assert len(rows) == 3 and rows[0].startswith("case,collision,min_separation_m")
     assert rep["worst"]["collisions"] == 0
     assert rep["worst"]["worst_min_separation_m"] > 10.0
+
+
+def test_sweep_of_20_seeds_has_no_collision(tmp_path):
+    """Acceptance 2 of the flyable issue: 20 seeds (tilt up to 120 deg, any yaw, +-2 m), the
+    full 180 s each, zero collisions; the worst minimum separation is reported."""
+    rep = sweep(load_scenario("paper"), 20, tmp_path, jobs=2)
+    assert len(rep["rows"]) == 20
+    assert rep["worst"]["collisions"] == 0
+    assert all(r["min_separation_m"] > 1.0 for r in rep["rows"])
+    assert rep["worst"]["worst_min_separation_m"] >= 15.0  # measured: 18.57 m (seed 10)

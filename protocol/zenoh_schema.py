@@ -1,0 +1,132 @@
+"""The Zenoh key space and the aircraft-state payload shared between ground agents.
+
+Key space (``<swarm>`` defaults to ``default``; aircraft ids are MAVLink system ids, 1-based):
+
+| key | what | published by |
+|---|---|---|
+| ``quadswarm/<swarm>/aircraft/<id>/state`` | :class:`StateSample` payload (below) | the aircraft's agent, every control step |
+| ``quadswarm/<swarm>/aircraft/<id>/alive`` | liveliness token | the aircraft's agent while it runs |
+| ``quadswarm/<swarm>/status`` | JSON: swarm status (members, step, time, counters) | each ground process, ~1 Hz |
+
+Subscribe to ``quadswarm/**`` to see everything.
+
+Payload, version 1: a fixed 180-byte little-endian record (``struct`` format
+``<4sHBBIQd19d``), all SI, in the paper's earth frame (x east, y north, z up) and
+body frame (x forward, y left, z up):
+
+| offset | type | field |
+|---|---|---|
+| 0 | 4 bytes | magic ``b"QSWS"`` |
+| 4 | uint16 | version (1) |
+| 6 | uint8 | order: highest valid derivative of position (1: velocity, 2: + acceleration, 3: + jerk) |
+| 7 | uint8 | flags (bit 0: armed, bit 1: failsafe, bit 2: crashed) |
+| 8 | uint32 | aircraft id (MAVLink system id) |
+| 12 | uint64 | sequence: the control step the sample belongs to |
+| 20 | float64 | time, s (simulation time of that step) |
+| 28 | 3 x float64 | position, m |
+| 52 | 3 x float64 | velocity, m/s |
+| 76 | 3 x float64 | acceleration, m/s^2 (NaN unless order >= 2) |
+| 100 | 3 x float64 | jerk, m/s^3 (NaN unless order >= 3) |
+| 124 | 4 x float64 | attitude quaternion, Hamilton, scalar first, body -> earth |
+| 156 | 3 x float64 | body rates, rad/s |
+
+Decoding for outside tools: ``struct.unpack("<4sHBBIQd19d", payload)``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MAGIC = b"QSWS"
+VERSION = 1
+_FMT = struct.Struct("<4sHBBIQd19d")
+PAYLOAD_SIZE = _FMT.size
+
+FLAG_ARMED = 1
+FLAG_FAILSAFE = 2
+FLAG_CRASHED = 4
+
+ROOT = "quadswarm"
+
+
+class PayloadError(ValueError):
+    """A state payload that is not a valid version-1 record."""
+
+
+def state_key(swarm: str, aircraft_id: int) -> str:
+    return f"{ROOT}/{swarm}/aircraft/{aircraft_id}/state"
+
+
+def alive_key(swarm: str, aircraft_id: int) -> str:
+    return f"{ROOT}/{swarm}/aircraft/{aircraft_id}/alive"
+
+
+def status_key(swarm: str) -> str:
+    return f"{ROOT}/{swarm}/status"
+
+
+def all_states(swarm: str) -> str:
+    return f"{ROOT}/{swarm}/aircraft/*/state"
+
+
+def all_alive(swarm: str) -> str:
+    return f"{ROOT}/{swarm}/aircraft/*/alive"
+
+
+def aircraft_id_of(key: str) -> int:
+    """The aircraft id in ``quadswarm/<swarm>/aircraft/<id>/...``."""
+    parts = str(key).split("/")
+    try:
+        return int(parts[parts.index("aircraft") + 1])
+    except (ValueError, IndexError) as exc:
+        raise PayloadError(f"not an aircraft key: {key!r}") from exc
+
+
+@dataclass
+class StateSample:
+    """One aircraft's state at one control step (payload version 1)."""
+
+    aircraft_id: int
+    sequence: int
+    time_s: float
+    position_m: np.ndarray
+    velocity_m_s: np.ndarray
+    quaternion: np.ndarray
+    body_rate_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    acceleration_m_s2: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    jerk_m_s3: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    order: int = 1
+    flags: int = 0
+
+    def encode(self) -> bytes:
+        return _FMT.pack(
+            MAGIC, VERSION, self.order, self.flags, self.aircraft_id, self.sequence,
+            self.time_s, *self.position_m, *self.velocity_m_s, *self.acceleration_m_s2,
+            *self.jerk_m_s3, *self.quaternion, *self.body_rate_rad_s,
+        )
+
+    @classmethod
+    def decode(cls, payload: bytes) -> StateSample:
+        if len(payload) != PAYLOAD_SIZE:
+            raise PayloadError(f"state payload of {len(payload)} bytes, expected {PAYLOAD_SIZE}")
+        v = _FMT.unpack(payload)
+        if v[0] != MAGIC:
+            raise PayloadError(f"bad magic {v[0]!r}")
+        if v[1] != VERSION:
+            raise PayloadError(f"unsupported payload version {v[1]}")
+        order = v[2]
+        if order not in (1, 2, 3):
+            raise PayloadError(f"bad derivative order {order}")
+        d = np.array(v[7:], dtype=float)
+        s = cls(aircraft_id=v[4], sequence=v[5], time_s=v[6], position_m=d[0:3],
+                velocity_m_s=d[3:6], acceleration_m_s2=d[6:9], jerk_m_s3=d[9:12],
+                quaternion=d[12:16], body_rate_rad_s=d[16:19], order=order, flags=v[3])
+        needed = 6 + 3 * (order - 1)
+        if not (math.isfinite(s.time_s) and np.all(np.isfinite(d[:needed]))
+                and np.all(np.isfinite(d[12:19]))):
+            raise PayloadError("non-finite values in a state payload")
+        return s
