@@ -2,11 +2,11 @@
 
 Key space (``<swarm>`` defaults to ``default``; aircraft ids are MAVLink system ids, 1-based):
 
-| key | what | published by |
-|---|---|---|
-| ``quadswarm/<swarm>/aircraft/<id>/state`` | :class:`StateSample` payload (below) | the aircraft's agent, every control step |
-| ``quadswarm/<swarm>/aircraft/<id>/alive`` | liveliness token | the aircraft's agent while it runs |
-| ``quadswarm/<swarm>/status`` | JSON: swarm status (members, step, time, counters) | each ground process, ~1 Hz |
+- ``quadswarm/<swarm>/aircraft/<id>/state``: :class:`StateSample` payload (below),
+  published by the aircraft's agent every control step;
+- ``quadswarm/<swarm>/aircraft/<id>/alive``: liveliness token of the aircraft's agent;
+- ``quadswarm/<swarm>/status``: JSON swarm status (members, step, time, counters),
+  published by each ground process about once a second.
 
 Subscribe to ``quadswarm/**`` to see everything.
 
@@ -18,7 +18,7 @@ body frame (x forward, y left, z up):
 |---|---|---|
 | 0 | 4 bytes | magic ``b"QSWS"`` |
 | 4 | uint16 | version (1) |
-| 6 | uint8 | order: highest valid derivative of position (1: velocity, 2: + acceleration, 3: + jerk) |
+| 6 | uint8 | order: highest valid derivative of position (1: velocity, 2: + acc., 3: + jerk) |
 | 7 | uint8 | flags (bit 0: armed, bit 1: failsafe, bit 2: crashed) |
 | 8 | uint32 | aircraft id (MAVLink system id) |
 | 12 | uint64 | sequence: the control step the sample belongs to |
