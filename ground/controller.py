@@ -133,9 +133,10 @@ def stage1(
     f_i (42); alpha_phi (44); alpha_theta (45); alpha_psi = psi_id (22).
     """
     # Tracking errors (19) as jets: e = (e, e', e''), ve = (ve, ve', ve'').
-    e = np.empty((3, 3))
-    ve = np.empty((3, 3))
-    gi = np.empty((3, 3))  # Delta_i v_ie, componentwise ve + 0.5 ve^3
+    work = np.empty((6, 3, 3))  # one allocation for every jet vector below
+    e = work[0]
+    ve = work[1]
+    gi = work[2]  # Delta_i v_ie, componentwise ve + 0.5 ve^3
     for k in range(3):
         e[k, 0] = p[k] - eta_d[0, k]
         e[k, 1] = v[k] - eta_d[1, k]
@@ -148,7 +149,7 @@ def stage1(
         gi[k, 0], gi[k, 1], gi[k, 2] = gk
 
     # Omega_i (35): attractive part, then the pairwise repulsion.
-    Om = np.empty((3, 3))
+    Om = work[3]
     for k in range(3):
         Om[k, 0] = 2.0 * K[k] * e[k, 0] + gi[k, 0]
         Om[k, 1] = 2.0 * K[k] * e[k, 1] + gi[k, 1]
@@ -175,7 +176,7 @@ def stage1(
             continue
         n_active += 1
         chi = (0.0, 0.0, 0.0)
-        eta_ij = np.empty((3, 3))
+        eta_ij = work[4]
         for k in range(3):
             ek = (p[k] - nb_p[j, k], v[k] - nb_v[j, k], acc[k] - nb_a[j, k])
             eta_ij[k, 0], eta_ij[k, 1], eta_ij[k, 2] = ek
@@ -207,7 +208,7 @@ def stage1(
             rep[k] -= t[0]
 
     # Phi_i (38) and the diagonal D = Delta_i + v_ie * v_ie.
-    Phi = np.empty((3, 3))
+    Phi = work[5]
     for k in range(3):
         vk = (ve[k, 0], ve[k, 1], ve[k, 2])
         Dk = jt.shift(jt.scale(jt.mul(vk, vk), 1.5), 1.0)
