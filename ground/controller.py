@@ -342,6 +342,31 @@ def stage2_exact(
 
 
 @njit(**_JIT)
+def thrust_derivative(order: int, q: np.ndarray, w: np.ndarray, s1: np.ndarray, m: float,
+                      f_cap: float, g: float) -> np.ndarray:
+    """The aircraft's acceleration (order 0) or jerk (order 1) under its stage-1 thrust.
+
+    acc = f R1(q) e3 / m - g e3 (1); jerk = (fdot R1(q) e3 + f R1(q) (omega x e3)) / m.
+    The applied thrust is f of the stage-1 row, limited to ``f_cap`` (a capped thrust has
+    zero rate).
+    """
+    R = R1(q)
+    fa, fa_dot = s1[S1_F], s1[S1_F + 1]
+    if fa > f_cap:
+        fa, fa_dot = f_cap, 0.0
+    out = np.empty(3)
+    if order == 0:
+        for k in range(3):
+            out[k] = fa / m * R[k, 2]
+        out[2] -= g
+    else:
+        # R (omega x e3) = R [w1, -w0, 0]
+        for k in range(3):
+            out[k] = (fa_dot * R[k, 2] + fa * (R[k, 0] * w[1] - R[k, 1] * w[0])) / m
+    return out
+
+
+@njit(**_JIT)
 def swarm_stage1(
     P: np.ndarray, V: np.ndarray, Q: np.ndarray, W: np.ndarray, f_cap: np.ndarray,
     eta_d: np.ndarray, psi_d: np.ndarray, mass: np.ndarray, g: float,
@@ -366,20 +391,10 @@ def swarm_stage1(
         if order == 2:
             break
         for i in range(n):
-            R = R1(Q[i])
-            fa, fa_dot = S1[i, S1_F], S1[i, S1_F + 1]
-            if fa > f_cap[i]:
-                fa, fa_dot = f_cap[i], 0.0
             if order == 0:
-                for k in range(3):
-                    ACC[i, k] = fa / mass[i] * R[k, 2]
-                ACC[i, 2] -= g
+                ACC[i] = thrust_derivative(0, Q[i], W[i], S1[i], mass[i], f_cap[i], g)
             else:
-                # jerk = (fdot R e3 + f R (omega x e3)) / m
-                we3 = np.array([W[i, 1], -W[i, 0], 0.0])
-                Rwe3 = matvec(R, we3)
-                for k in range(3):
-                    JERK[i, k] = (fa_dot * R[k, 2] + fa * Rwe3[k]) / mass[i]
+                JERK[i] = thrust_derivative(1, Q[i], W[i], S1[i], mass[i], f_cap[i], g)
 
 
 @njit(**_JIT)

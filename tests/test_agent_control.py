@@ -1,0 +1,96 @@
+"""A distributed agent's three staged passes compute exactly what the centralised
+in-process controller computes from the same states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ground import controller as C
+from ground.agent_control import AircraftControl, active_neighbours
+from ground.flyable import FlyableGains, flyable_swarm_control
+from ground.scenario import load_scenario
+from ground.simulate import FlyableController, SwarmModel, run_fixed_step
+
+
+def _agents(s, controller):
+    return [AircraftControl(a.mass_kg, a.inertia_kg_m2, a.arm_length_m, a.yaw_coefficient_m,
+                            a.rotor_thrust_min_n, a.rotor_thrust_max_n, s.g, s.gains,
+                            controller=controller) for a in s.airframes]
+
+
+def _distributed(agents, X, eta_d, psi_d):
+    n = len(agents)
+    P, V, Q, W = X[:, 0:3], X[:, 3:6], X[:, 6:10], X[:, 10:13]
+    others = [np.array([j for j in range(n) if j != i]) for i in range(n)]
+    acc = np.array([agents[i].pass_acceleration(P[i], V[i], Q[i], W[i], P[others[i]],
+                                                V[others[i]], eta_d[i], psi_d[i])
+                    for i in range(n)])
+    jerk = np.array([agents[i].pass_jerk(P[i], V[i], Q[i], W[i], acc[i], P[others[i]],
+                                         V[others[i]], acc[others[i]], eta_d[i], psi_d[i])
+                     for i in range(n)])
+    out = [agents[i].command(P[i], V[i], Q[i], W[i], acc[i], jerk[i], P[others[i]],
+                             V[others[i]], acc[others[i]], jerk[others[i]], eta_d[i], psi_d[i])
+           for i in range(n)]
+    return np.array([o[0] for o in out]), np.array([o[1] for o in out])
+
+
+@pytest.mark.parametrize("t_state", [0.0, 2.0, 20.0])
+def test_flyable_agents_equal_the_centralised_controller(t_state):
+    s = load_scenario("paper")
+    model = SwarmModel(s)
+    X = model.initial_states()
+    if t_state > 0:
+        X = _state_from_row(s, run_fixed_step(s, duration_s=t_state, progress=False).rows[-1])
+    eta_d, psi_d = model.references(t_state)
+    rot, sat = _distributed(_agents(s, "flyable"), X, eta_d, psi_d)
+    ref = FlyableController(model, FlyableGains())
+    n = model.n
+    S1 = np.empty((n, C.S1_SIZE))
+    ROT = np.empty((n, 4))
+    DIAG = np.empty((n, C.DIAG_SIZE))
+    SAT = np.empty(n, dtype=np.int64)
+    a = model.air
+    flyable_swarm_control(X, eta_d, psi_d, a.mass_kg, a.inertia_kg_m2, a.arm_length_m,
+                          a.yaw_coefficient_m, ref.f_min, ref.f_max, model.g, model.K,
+                          model.C1, model.d, model.a, model.b, ref.chi_floor, ref.P,
+                          ref.yaw_weight, ref.rate_k, ref.rate_max, ref.acc_max,
+                          S1, ROT, DIAG, SAT)
+    np.testing.assert_array_equal(rot, ROT)
+    np.testing.assert_array_equal(sat, SAT)
+
+
+def test_exact_agents_equal_the_centralised_exact_controller():
+    s = load_scenario("paper")
+    model = SwarmModel(s, ideal=True)
+    X = model.initial_states()
+    eta_d, psi_d = model.references(0.0)
+    rot, _ = _distributed(_agents(s, "exact"), X, eta_d, psi_d)
+    dg = model.exact_diagnostics(0.0, X)
+    np.testing.assert_array_equal(rot, dg.rotor_n)
+
+
+def test_active_neighbours_is_the_chi_below_b_test():
+    s = load_scenario("paper")
+    model = SwarmModel(s)
+    X = model.initial_states()
+    eta_d, _ = model.references(0.0)
+    m = active_neighbours(X[4, 0:3], X[4, 3:6], eta_d[4], X[[0, 1, 5], 0:3], X[[0, 1, 5], 3:6],
+                          model.K, model.b)
+    # aircraft 5 and 6 start 50 m apart on the z axis, 1 and 2 35 m away: chi = 625, 312 > b
+    assert m.tolist() == [False, False, False]
+    m = active_neighbours(X[4, 0:3], X[4, 3:6], eta_d[4], np.array([X[4, 0:3] + [0, 0, 5.0]]),
+                          np.zeros((1, 3)), model.K, model.b)
+    assert m.tolist() == [True]
+
+
+def _state_from_row(s, row):
+    from ground.log import log_columns
+
+    cols = {c: k for k, c in enumerate(log_columns(s.n_aircraft))}
+    X = np.empty((s.n_aircraft, 13))
+    names = ["x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "qw", "qx", "qy", "qz",
+             "p_rad_s", "q_rad_s", "r_rad_s"]
+    for i in range(s.n_aircraft):
+        X[i] = [row[cols[f"a{i + 1}_{n}"]] for n in names]
+    return X
