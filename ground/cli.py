@@ -6,6 +6,8 @@
     quadswarm degrade --scenario paper --out DIR
     quadswarm plot DIR
     quadswarm bench sim [--quick]
+    quadswarm airframe --instance I --scenario FILE [--gcs] [--realtime] [--quiet]
+    quadswarm bench airframe
 """
 
 from __future__ import annotations
@@ -150,6 +152,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     if args.what == "sim":
         report = bench_sim(quick=args.quick)
+    elif args.what == "airframe":
+        from sitl.bench import bench_airframe
+
+        report = bench_airframe(quick=args.quick)
     else:  # pragma: no cover - argparse restricts choices
         raise SystemExit(f"unknown benchmark {args.what}")
     if args.json:
@@ -179,10 +185,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="redraw the figures of an output directory from its log")
     p.add_argument("dir", type=Path)
     p = sub.add_parser("bench", help="benchmarks (print sim-seconds per wall-second)")
-    p.add_argument("what", choices=["sim"])
+    p.add_argument("what", choices=["sim", "airframe"])
     p.add_argument("--quick", action="store_true", help="short horizons (smoke test)")
     p.add_argument("--json", type=Path, default=None, help="also write the report as JSON")
+    from sitl.airframe import add_arguments as _airframe_arguments
+
+    p = sub.add_parser("airframe", help="one simulated quadrotor as a MAVLink 2 vehicle on UDP")
+    _airframe_arguments(p)
     return parser
+
+
+def _cmd_airframe(args: argparse.Namespace) -> int:
+    from sitl.airframe import run_from_args
+
+    return run_from_args(args)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -191,7 +207,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         handler = {"sim": _cmd_sim, "plot": _cmd_plot, "bench": _cmd_bench,
-                   "sweep": _cmd_sweep, "degrade": _cmd_degrade}[args.command]
+                   "sweep": _cmd_sweep, "degrade": _cmd_degrade,
+                   "airframe": _cmd_airframe}[args.command]
         return handler(args)
     except ScenarioError as exc:
         print(f"quadswarm: scenario error: {exc}", file=sys.stderr)

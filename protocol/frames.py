@@ -1,0 +1,145 @@
+"""Frame conversions between the paper's frames and MAVLink's.
+
+Paper (simulation) frames: earth ``x, y, z`` with z up, read as ENU (x East, y North,
+z Up); body FLU (x forward, y left, z up); quaternions Hamilton, scalar first, body ->
+earth (``R1`` of (2)). MAVLink frames: earth NED (x North, y East, z Down), body FRD
+(x forward, y right, z down), quaternion ``[w, x, y, z]`` body FRD -> earth NED.
+
+    position / earth velocity / earth acceleration   ENU (e, n, u)  <->  NED (n, e, -u)
+    body vectors (velocity, rates, specific force)    FLU (f, l, u)  <->  FRD (f, -l, -u)
+    attitude     R_ned_frd = T_e R_enu_flu T_b   with T_e = [[0,1,0],[1,0,0],[0,0,-1]],
+                 T_b = diag(1, -1, -1); as quaternions
+                 q_ned_frd = (w + z, x + y, x - y, w - z) / sqrt(2)   (and back, the same map)
+    Euler angles roll_ned = phi, pitch_ned = -theta, yaw_ned = pi/2 - psi (wrapped)
+
+A level paper attitude with yaw 0 (nose East) is level in NED with heading 90 deg.
+
+The array functions accept ``(..., 3)`` / ``(..., 4)`` arrays; :func:`state_to_mavlink`
+is the scalar fast path of the airframe's per-step telemetry.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+S = 1.0 / math.sqrt(2.0)
+T_EARTH = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # ENU <-> NED
+T_BODY = np.diag([1.0, -1.0, -1.0])  # FLU <-> FRD
+
+__all__ = [
+    "enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu", "quat_paper_to_ned",
+    "quat_ned_to_paper", "euler_paper_to_ned", "euler_ned_to_paper", "quat_to_matrix",
+    "euler_from_quat_ned", "state_to_mavlink", "state_from_odometry", "wrap_pi",
+]
+
+
+def enu_to_ned(v) -> np.ndarray:
+    """Earth vectors (positions, velocities, accelerations) paper ENU -> NED."""
+    v = np.asarray(v, dtype=float)
+    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+
+
+ned_to_enu = enu_to_ned  # the map is its own inverse
+
+
+def flu_to_frd(v) -> np.ndarray:
+    """Body vectors (velocity, body rates, specific force) FLU -> FRD."""
+    v = np.asarray(v, dtype=float)
+    return np.stack([v[..., 0], -v[..., 1], -v[..., 2]], axis=-1)
+
+
+frd_to_flu = flu_to_frd
+
+
+def quat_paper_to_ned(q) -> np.ndarray:
+    """Attitude quaternion body FLU -> ENU  to  body FRD -> NED (both Hamilton, w first)."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return S * np.stack([w + z, x + y, x - y, w - z], axis=-1)
+
+
+quat_ned_to_paper = quat_paper_to_ned  # an involution as well
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """Rotation matrix of a unit quaternion (Hamilton, w first), body -> earth."""
+    w, x, y, z = (float(c) for c in q)
+    return np.array([
+        [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
+    ])
+
+
+def wrap_pi(a: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+def euler_from_quat_ned(q) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (ZYX, aerospace) of a body FRD -> NED quaternion."""
+    w, x, y, z = (float(c) for c in q)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    s = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
+    pitch = math.asin(s)
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def euler_paper_to_ned(phi: float, theta: float, psi: float) -> tuple[float, float, float]:
+    """Paper roll/pitch/yaw (ENU/FLU, (5)) -> MAVLink roll/pitch/yaw (NED/FRD)."""
+    return phi, -theta, wrap_pi(0.5 * math.pi - psi)
+
+
+def euler_ned_to_paper(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    return roll, -pitch, wrap_pi(0.5 * math.pi - yaw)
+
+
+def state_to_mavlink(x) -> tuple:
+    """One paper 13-state (a sequence of floats) -> the MAVLink quantities, scalar code.
+
+    Returns ``(pos_ned, q_ned_frd, vel_ned, vel_frd, rates_frd)``, each a tuple of floats.
+    The quaternion is normalised; the body velocity is ``R^T v``.
+    """
+    px, py, pz, vx, vy, vz, w, qx, qy, qz, p, q, r = x
+    n = 1.0 / math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
+    w, qx, qy, qz = w * n, qx * n, qy * n, qz * n
+    # body FLU velocity = R1(q)^T v_enu
+    r00 = w * w + qx * qx - qy * qy - qz * qz
+    r01 = 2.0 * (qx * qy - w * qz)
+    r02 = 2.0 * (qx * qz + w * qy)
+    r10 = 2.0 * (qx * qy + w * qz)
+    r11 = w * w - qx * qx + qy * qy - qz * qz
+    r12 = 2.0 * (qy * qz - w * qx)
+    r20 = 2.0 * (qx * qz - w * qy)
+    r21 = 2.0 * (qy * qz + w * qx)
+    r22 = w * w - qx * qx - qy * qy + qz * qz
+    bu = r00 * vx + r10 * vy + r20 * vz
+    bv = r01 * vx + r11 * vy + r21 * vz
+    bw = r02 * vx + r12 * vy + r22 * vz
+    return (
+        (py, px, -pz),
+        (S * (w + qz), S * (qx + qy), S * (qx - qy), S * (w - qz)),
+        (vy, vx, -vz),
+        (bu, -bv, -bw),
+        (p, -q, -r),
+    )
+
+
+def state_from_odometry(pos_ned, q_ned_frd, vel_frd, rates_frd) -> np.ndarray:
+    """Paper 13-state from ODOMETRY's fields (frame LOCAL_NED, child frame BODY_FRD)."""
+    q = quat_ned_to_paper(np.asarray(q_ned_frd, dtype=float))
+    q = q / np.linalg.norm(q)
+    v_flu = frd_to_flu(vel_frd)
+    R = quat_to_matrix(q)
+    out = np.empty(13)
+    out[0:3] = ned_to_enu(pos_ned)
+    out[3:6] = R @ v_flu
+    out[6:10] = q
+    out[10:13] = frd_to_flu(rates_frd)
+    return out
