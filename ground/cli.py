@@ -7,6 +7,8 @@
     quadswarm plot DIR
     quadswarm bench sim [--quick]
     quadswarm airframe --instance I --scenario FILE [--gcs] [--realtime] [--quiet]
+    quadswarm ground --scenario FILE [--aircraft I [J ...]] [--realtime]
+    quadswarm run --scenario paper --out DIR [--realtime] [--duration S]
     quadswarm bench airframe
 """
 
@@ -192,6 +194,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("airframe", help="one simulated quadrotor as a MAVLink 2 vehicle on UDP")
     _airframe_arguments(p)
+    from ground.service import add_ground_arguments
+
+    p = sub.add_parser("ground", help="the ground coordination service (agents over Zenoh)")
+    add_ground_arguments(p)
+    p = sub.add_parser("run", help="the swarm end to end: airframe processes + ground service")
+    p.add_argument("--scenario", required=True)
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--realtime", action="store_true", help="wall-clock pacing (no lockstep)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    p.add_argument("--swarm", default="default")
+    p.add_argument("--base-port", type=int, default=None,
+                   help="one UDP port scheme for all instances (protocol.ports)")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="stop everything after S wall seconds")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
@@ -201,6 +218,18 @@ def _cmd_airframe(args: argparse.Namespace) -> int:
     return run_from_args(args)
 
 
+def _cmd_ground(args: argparse.Namespace) -> int:
+    from ground.service import main_ground
+
+    return main_ground(args)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from ground.launcher import main_run
+
+    return main_run(args)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from ground.scenario import ScenarioError
@@ -208,7 +237,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         handler = {"sim": _cmd_sim, "plot": _cmd_plot, "bench": _cmd_bench,
                    "sweep": _cmd_sweep, "degrade": _cmd_degrade,
-                   "airframe": _cmd_airframe}[args.command]
+                   "airframe": _cmd_airframe, "ground": _cmd_ground,
+                   "run": _cmd_run}[args.command]
         return handler(args)
     except ScenarioError as exc:
         print(f"quadswarm: scenario error: {exc}", file=sys.stderr)
