@@ -38,6 +38,7 @@ from ground.controller import (
 from ground.flyable import FlyableGains, allocate_thrust_priority, flyable_stage2
 
 _JIT = {"cache": True}
+_NO_CHI = np.empty(0)
 
 
 @njit(**_JIT)
@@ -102,16 +103,21 @@ class AircraftControl:
         self.s1 = np.empty(S1_SIZE)
         self.diag = np.empty(DIAG_SIZE)
 
-    def _stage1(self, p, v, acc, jerk, nb_p, nb_v, nb_a, nb_j, eta_d, psi_d) -> np.ndarray:
+    def _stage1(self, p, v, acc, jerk, nb_p, nb_v, nb_a, nb_j, eta_d, psi_d,
+                chi_out=_NO_CHI) -> np.ndarray:
         stage1(p, v, acc, jerk, nb_p, nb_v, nb_a, nb_j, -1, eta_d, psi_d, self.mass_kg,
-               self.g, self.K, self.C1, self.d, self.a, self.b, self.chi_floor, self.s1)
+               self.g, self.K, self.C1, self.d, self.a, self.b, self.chi_floor, self.s1,
+               chi_out)
         return self.s1
 
     def pass_acceleration(self, p, v, q, w, nb_p, nb_v, eta_d, psi_d) -> np.ndarray:
+        """Own acceleration; also sets ``self.chi`` (chi_ij of each neighbour, exactly as
+        stage 1 evaluated it: ``chi < b`` are the neighbours whose derivatives it reads)."""
         q = _unit(q)
         z = np.zeros(3)
         zn = np.zeros_like(nb_p)
-        s1 = self._stage1(p, v, z, z, nb_p, nb_v, zn, zn, eta_d, psi_d)
+        self.chi = np.empty(len(nb_p))
+        s1 = self._stage1(p, v, z, z, nb_p, nb_v, zn, zn, eta_d, psi_d, self.chi)
         return thrust_derivative(0, q, w, s1, self.mass_kg, self.f_cap, self.g)
 
     def pass_jerk(self, p, v, q, w, acc, nb_p, nb_v, nb_a, eta_d, psi_d) -> np.ndarray:

@@ -154,6 +154,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     if args.what == "sim":
         report = bench_sim(quick=args.quick)
+    elif args.what == "run":
+        from ground.bench_run import bench_run
+
+        report = bench_run(quick=args.quick)
     elif args.what == "airframe":
         from sitl.bench import bench_airframe
 
@@ -187,7 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="redraw the figures of an output directory from its log")
     p.add_argument("dir", type=Path)
     p = sub.add_parser("bench", help="benchmarks (print sim-seconds per wall-second)")
-    p.add_argument("what", choices=["sim", "airframe"])
+    p.add_argument("what", choices=["sim", "airframe", "run"])
     p.add_argument("--quick", action="store_true", help="short horizons (smoke test)")
     p.add_argument("--json", type=Path, default=None, help="also write the report as JSON")
     from sitl.airframe import add_arguments as _airframe_arguments

@@ -121,13 +121,15 @@ def stage1(
     nb_p: np.ndarray, nb_v: np.ndarray, nb_a: np.ndarray, nb_j: np.ndarray, skip: int,
     eta_d: np.ndarray, psi_d: np.ndarray, m: float, g: float,
     K: np.ndarray, C1: np.ndarray, d: float, a: float, b: float, chi_floor: float,
-    out: np.ndarray,
+    out: np.ndarray, chi_out: np.ndarray,
 ) -> None:
     """Stage 1 of aircraft i with exact time derivatives; writes a row of layout ``S1_*``.
 
     p, v, acc, jerk: own position and its derivatives (3,). nb_*: neighbours (M,3); row
     ``skip`` is aircraft i itself when the whole swarm is passed (-1: none).
     eta_d: (5,3) own reference and its derivatives; psi_d: (3,) yaw reference jet.
+    chi_out: receives chi_ij of every neighbour row (an empty array: not wanted); a
+    distributed agent uses it to know which neighbours' derivatives it needs.
 
     eta_1ie, v_1ie (19); Delta_i (27); chi_ij (26); beta (31); Omega_i (35); Phi_i (38);
     f_i (42); alpha_phi (44); alpha_theta (45); alpha_psi = psi_id (22).
@@ -170,6 +172,8 @@ def stage1(
             vje = nb_v[j, k] - eta_d[1, k]
             gj = vje + 0.5 * vje * vje * vje
             chi0 += eij * (K[k] * eij + gi[k, 0] - gj)
+        if j < chi_out.shape[0]:
+            chi_out[j] = chi0
         if chi0 < chi_min:
             chi_min = chi0
         if chi0 >= b:
@@ -384,10 +388,11 @@ def swarm_stage1(
     n = P.shape[0]
     ACC[:] = 0.0
     JERK[:] = 0.0
+    no_chi = np.empty(0)
     for order in range(3):
         for i in range(n):
             stage1(P[i], V[i], ACC[i], JERK[i], P, V, ACC, JERK, i, eta_d[i], psi_d[i],
-                   mass[i], g, K, C1, d, a, b, chi_floor, S1[i])
+                   mass[i], g, K, C1, d, a, b, chi_floor, S1[i], no_chi)
         if order == 2:
             break
         for i in range(n):

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -534,9 +535,15 @@ def _resolve(name_or_path: str | Path) -> Path:
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load and check a scenario: a path to a .toml or a bare name in ``scenarios/``.
 
-    A bare name is looked up in ``./scenarios/`` first, then in the repository's.
+    A bare name is looked up in ``./scenarios/`` first, then in the repository's. The bare
+    name ``sphere-N`` (no such file) is the generated scenario of
+    :func:`generate_sphere_scenario` with N aircraft, so every process of a distributed run
+    can name it.
     """
     path = _resolve(name_or_path)
+    m = re.fullmatch(r"sphere-(\d+)", str(name_or_path))
+    if m and not path.is_file():
+        return generate_sphere_scenario(int(m.group(1)))
     try:
         text = path.read_bytes().decode("utf-8")
     except FileNotFoundError:

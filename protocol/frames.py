@@ -132,14 +132,29 @@ def state_to_mavlink(x) -> tuple:
 
 
 def state_from_odometry(pos_ned, q_ned_frd, vel_frd, rates_frd) -> np.ndarray:
-    """Paper 13-state from ODOMETRY's fields (frame LOCAL_NED, child frame BODY_FRD)."""
-    q = quat_ned_to_paper(np.asarray(q_ned_frd, dtype=float))
-    q = q / np.linalg.norm(q)
-    v_flu = frd_to_flu(vel_frd)
-    R = quat_to_matrix(q)
+    """Paper 13-state from ODOMETRY's fields (frame LOCAL_NED, child frame BODY_FRD).
+
+    Scalar code (it runs for every aircraft at every control step on the ground side); the
+    inverse of :func:`state_to_mavlink` up to the quaternion's normalisation.
+    """
+    a, b, c, d = (float(v) for v in q_ned_frd)
+    w, x, y, z = S * (a + d), S * (b + c), S * (b - c), S * (a - d)  # quat_ned_to_paper
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * n, x * n, y * n, z * n
+    u, v_, wz = float(vel_frd[0]), -float(vel_frd[1]), -float(vel_frd[2])  # FRD -> FLU
     out = np.empty(13)
-    out[0:3] = ned_to_enu(pos_ned)
-    out[3:6] = R @ v_flu
-    out[6:10] = q
-    out[10:13] = frd_to_flu(rates_frd)
+    out[0] = float(pos_ned[1])
+    out[1] = float(pos_ned[0])
+    out[2] = -float(pos_ned[2])
+    # earth velocity = R1(q) v_body
+    out[3] = (w * w + x * x - y * y - z * z) * u + 2 * (x * y - w * z) * v_ \
+        + 2 * (x * z + w * y) * wz
+    out[4] = 2 * (x * y + w * z) * u + (w * w - x * x + y * y - z * z) * v_ \
+        + 2 * (y * z - w * x) * wz
+    out[5] = 2 * (x * z - w * y) * u + 2 * (y * z + w * x) * v_ \
+        + (w * w - x * x - y * y + z * z) * wz
+    out[6], out[7], out[8], out[9] = w, x, y, z
+    out[10] = float(rates_frd[0])
+    out[11] = -float(rates_frd[1])
+    out[12] = -float(rates_frd[2])
     return out

@@ -496,3 +496,63 @@ def frame_v2(mav, msgid: int, crc_extra: int, payload: bytes) -> bytes:
         frame += hashlib.sha256(s.secret_key + frame).digest()[:6]
         s.timestamp += 1
     return frame
+
+
+# --------------------------------------------------------------------------------------
+# Fast path of the ground side: ODOMETRY in, HIL_ACTUATOR_CONTROLS out
+# --------------------------------------------------------------------------------------
+
+_ODO_ID = M.MAVLINK_MSG_ID_ODOMETRY
+_ODO_EXTRA = _ODO_CLS.crc_extra
+_ODO_LEN = _ODO_CLS.unpacker.size
+_HIL_CLS = M.MAVLink_hil_actuator_controls_message
+_HIL_ID = M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+_HIL_PACK = struct.Struct("<QQ16fB")
+assert _HIL_PACK.size == _HIL_CLS.unpacker.size
+
+
+class Odometry:
+    """The ODOMETRY fields the ground agents use (pymavlink names)."""
+
+    __slots__ = ("time_usec", "x", "y", "z", "q", "vx", "vy", "vz", "rollspeed",
+                 "pitchspeed", "yawspeed", "sysid")
+
+    def get_type(self) -> str:
+        return "ODOMETRY"
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
+        return self.sysid
+
+
+def fast_odometry(data: bytes) -> Odometry | None:
+    """An unsigned MAVLink 2 datagram holding exactly one valid ODOMETRY, decoded without
+    pymavlink; None for anything else (the caller then uses the full parser)."""
+    if len(data) < 12 or data[0] != _V2 or data[2] != 0:
+        return None
+    plen = data[1]
+    if len(data) != 12 + plen or (data[7] | (data[8] << 8) | (data[9] << 16)) != _ODO_ID:
+        return None
+    got = data[10 + plen] | (data[11 + plen] << 8)
+    if _crc(data[1:10 + plen], _ODO_EXTRA) != got:
+        return None
+    payload = data[10:10 + plen]
+    if plen < _ODO_LEN:
+        payload = payload + bytes(_ODO_LEN - plen)
+    v = _ODO_HEAD.unpack_from(payload)
+    o = Odometry()
+    o.sysid = data[5]
+    o.time_usec, o.x, o.y, o.z = v[0], v[1], v[2], v[3]
+    o.q = v[4:8]
+    o.vx, o.vy, o.vz, o.rollspeed, o.pitchspeed, o.yawspeed = v[8:14]
+    return o
+
+
+def hil_actuator_controls_frame(mav, time_usec: int, controls: Sequence[float], mode: int,
+                                flags: int) -> bytes:
+    """A HIL_ACTUATOR_CONTROLS frame byte-identical to pymavlink's pack (signed if ``mav``
+    signs); advances ``mav.seq``."""
+    ctl = list(controls) + [0.0] * (16 - len(controls))
+    frame = frame_v2(mav, _HIL_ID, _HIL_CLS.crc_extra,
+                     _HIL_PACK.pack(time_usec, flags, *ctl, mode))
+    mav.seq = (mav.seq + 1) % 256
+    return frame

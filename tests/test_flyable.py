@@ -112,7 +112,8 @@ def _two_aircraft_stage1(distance: float, chi_floor: float) -> np.ndarray:
     out = np.empty(C.S1_SIZE)
     K = np.full(3, 0.25)
     C.stage1(P[0], V[0], np.zeros(3), np.zeros(3), P, V, np.zeros((2, 3)), np.zeros((2, 3)), 0,
-             eta_d, np.zeros(3), 0.5, 9.81, K, np.full(3, 0.5), 1.0, 75.0, 140.0, chi_floor, out)
+             eta_d, np.zeros(3), 0.5, 9.81, K, np.full(3, 0.5), 1.0, 75.0, 140.0, chi_floor, out,
+             np.empty(0))
     return out
 
 

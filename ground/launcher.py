@@ -1,0 +1,165 @@
+"""``quadswarm run``: the swarm end to end as separate OS processes.
+
+Starts one airframe process per aircraft (``quadswarm airframe --instance I``) and the ground
+service (``quadswarm ground``), waits for the ground service to finish the scenario, and
+shuts everything down. Any of: Ctrl-C / SIGTERM, a child that exits early, or the timeout
+stops every process and says why; children die with the launcher (PR_SET_PDEATHSIG), so no
+orphan survives even a ``kill -9`` of the launcher. Outputs are the ground service's
+(``log.csv``, ``figures/``, and ``summary.json`` written last, only for a completed run);
+the launcher adds the airframes' exit codes and its own reason to ``run.json``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Launcher:
+    def __init__(self, scenario_arg: str, n_aircraft: int, out_dir: Path, *,
+                 realtime: bool = False, duration: float | None = None,
+                 quiet: bool = False, swarm: str = "default", base_port: int | None = None,
+                 zenoh_listen: str | None = None, timeout_s: float | None = None,
+                 extra_ground: list[str] | None = None,
+                 extra_airframe: list[str] | None = None) -> None:
+        self.scenario_arg = scenario_arg
+        self.n = n_aircraft
+        self.out_dir = Path(out_dir)
+        self.realtime = realtime
+        self.duration = duration
+        self.quiet = quiet
+        self.swarm = swarm
+        self.base_port = base_port
+        self.zenoh_listen = zenoh_listen or f"tcp/127.0.0.1:{free_tcp_port()}"
+        self.timeout_s = timeout_s
+        self.extra_ground = extra_ground or []
+        self.extra_airframe = extra_airframe or []
+        self.children: dict[str, subprocess.Popen] = {}
+        self.reason: str | None = None
+
+    def _spawn(self, name: str, args: list[str], log_path: Path | None) -> None:
+        out = open(log_path, "w") if log_path else subprocess.DEVNULL  # noqa: SIM115
+        self.children[name] = subprocess.Popen(
+            [sys.executable, "-m", *args], stdout=out, stderr=subprocess.STDOUT if log_path
+            else None, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+
+    def start(self) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        logs = self.out_dir / "logs"
+        logs.mkdir(exist_ok=True)
+        bp = ["--base-port", str(self.base_port)] if self.base_port else []
+        for i in range(self.n):
+            args = ["sitl.airframe", "--instance", str(i), "--scenario", self.scenario_arg,
+                    "--quiet", *bp, *self.extra_airframe]
+            if self.realtime:
+                args.append("--realtime")
+            self._spawn(f"airframe-{i}", args, logs / f"airframe-{i}.log")
+        g = ["ground.service", "--scenario", self.scenario_arg, "--out", str(self.out_dir),
+             "--swarm", self.swarm, "--zenoh-listen", self.zenoh_listen, "--bind", "127.0.0.1",
+             *bp, *self.extra_ground]
+        if self.realtime:
+            g.append("--realtime")
+        if self.duration is not None:
+            g += ["--duration", str(self.duration)]
+        if self.quiet:
+            g.append("--quiet")
+        # The ground service's progress bar and log go to our stderr.
+        self.children["ground"] = subprocess.Popen(
+            [sys.executable, "-m", *g], stdin=subprocess.DEVNULL,
+            stdout=open(logs / "ground.out", "w"),  # noqa: SIM115
+            preexec_fn=_die_with_parent)
+
+    def wait(self) -> int:
+        deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
+        ground = self.children["ground"]
+        try:
+            while True:
+                rc = ground.poll()
+                if rc is not None:
+                    if rc != 0:
+                        self.reason = f"ground service exited with code {rc}"
+                    break
+                for name, p in self.children.items():
+                    if name != "ground" and p.poll() is not None:
+                        self.reason = f"{name} exited early with code {p.returncode}"
+                        break
+                if self.reason:
+                    break
+                if deadline and time.monotonic() > deadline:
+                    self.reason = f"timeout after {self.timeout_s:.0f} s"
+                    break
+                time.sleep(0.1)
+        except KeyboardInterrupt:
+            self.reason = "interrupted (Ctrl-C)"
+        finally:
+            self.stop()
+        return 0 if self.reason is None else 1
+
+    def stop(self) -> None:
+        for p in self.children.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        t_end = time.monotonic() + 5.0
+        for p in self.children.values():
+            try:
+                p.wait(timeout=max(0.1, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+    def report(self) -> dict:
+        rep = {"reason": self.reason, "completed": self.reason is None,
+               "exit_codes": {n: p.returncode for n, p in self.children.items()},
+               "zenoh_endpoint": self.zenoh_listen}
+        tmp = self.out_dir / "run.json.partial"
+        tmp.write_text(json.dumps(rep, indent=2) + "\n")
+        os.replace(tmp, self.out_dir / "run.json")
+        if self.reason is not None:
+            summ = self.out_dir / "summary.json"
+            if summ.exists():  # never pass an interrupted run off as complete
+                os.replace(summ, self.out_dir / "summary.incomplete.json")
+        return rep
+
+
+def main_run(args) -> int:
+    from ground.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    launcher = Launcher(args.scenario, scenario.n_aircraft, args.out, realtime=args.realtime,
+                        duration=args.duration, quiet=args.quiet, swarm=args.swarm,
+                        base_port=args.base_port, timeout_s=args.timeout)
+    launcher.start()
+    rc = launcher.wait()
+    rep = launcher.report()
+    if rc:
+        print(f"quadswarm run: stopped: {rep['reason']}", file=sys.stderr)
+        return rc
+    summary = json.loads((Path(args.out) / "summary.json").read_text())
+    print(f"quadswarm run: {scenario.name} [{summary.get('mode')}] completed in "
+          f"{summary.get('wall_time_s', 0):.1f} s wall: collision={summary.get('collision')}, "
+          f"min separation {summary.get('min_separation_m', float('nan')):.3f} m, max final "
+          f"position error {max(summary.get('final_position_error_m', [float('nan')])):.3g} m; "
+          f"outputs in {args.out}")
+    return 0

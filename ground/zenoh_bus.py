@@ -1,0 +1,202 @@
+"""The ground service's Zenoh session: configuration, state samples in and out, membership.
+
+Configuration (:func:`make_config`):
+- embedded default: peer mode, multicast scouting off, listening on an explicit loopback
+  endpoint (``tcp/127.0.0.1:7447`` unless given) — no router needed; other ground processes
+  on the host connect to it with ``--zenoh-connect tcp/127.0.0.1:7447``;
+- several hosts: ``--zenoh-connect tcp/HOST:7447`` (a Zenoh router or a listening peer);
+  ``--zenoh-mode client`` to use a router only;
+- everything else (TLS, user/password, access control): ``--zenoh-config FILE`` (a Zenoh
+  JSON5 configuration, loaded first; the flags above are applied on top of it).
+
+:class:`SwarmBus` publishes this process's aircraft states on
+``quadswarm/<swarm>/aircraft/<id>/state`` (:mod:`protocol.zenoh_schema`), receives every
+other aircraft's samples through one subscriber per process, and tracks membership with
+liveliness tokens on ``.../alive``. Received samples are handed to the service thread by a
+queue plus a self-pipe, so the service can wait on sockets and Zenoh in one ``select``.
+Malformed payloads are dropped and counted, never raised into Zenoh's threads.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import threading
+from dataclasses import dataclass, field
+
+import zenoh
+
+from protocol.zenoh_schema import (
+    PayloadError,
+    StateSample,
+    aircraft_id_of,
+    alive_key,
+    all_alive,
+    all_states,
+    state_key,
+    status_key,
+)
+
+log = logging.getLogger("quadswarm.zenoh")
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+@dataclass
+class ZenohOptions:
+    """What an operator sets for the Zenoh session (flags or environment)."""
+
+    mode: str = "peer"
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    config_file: str | None = None
+
+    @classmethod
+    def from_args(cls, args) -> ZenohOptions:
+        listen = list(args.zenoh_listen or [])
+        connect = list(args.zenoh_connect or [])
+        if not listen and not connect and args.zenoh_mode == "peer" and not args.zenoh_config:
+            listen = [DEFAULT_LISTEN]
+        return cls(mode=args.zenoh_mode, listen=listen, connect=connect,
+                   config_file=args.zenoh_config)
+
+
+def add_zenoh_arguments(p) -> None:
+    env = os.environ.get
+    g = p.add_argument_group("Zenoh")
+    g.add_argument("--zenoh-mode", choices=["peer", "client"],
+                   default=env("QUADSWARM_ZENOH_MODE", "peer"))
+    g.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
+                   default=_env_list("QUADSWARM_ZENOH_LISTEN"),
+                   help=f"listen endpoint (repeatable; default {DEFAULT_LISTEN} in peer mode)")
+    g.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
+                   default=_env_list("QUADSWARM_ZENOH_CONNECT"),
+                   help="router or peer to connect to, e.g. tcp/HOST:7447 (repeatable)")
+    g.add_argument("--zenoh-config", metavar="FILE", default=env("QUADSWARM_ZENOH_CONFIG"),
+                   help="Zenoh JSON5 config file (TLS, auth, access control...)")
+
+
+def _env_list(name: str) -> list[str] | None:
+    v = os.environ.get(name)
+    return [x for x in v.split(",") if x] if v else None
+
+
+def make_config(opts: ZenohOptions) -> zenoh.Config:
+    conf = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
+    conf.insert_json5("mode", f'"{opts.mode}"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if opts.listen:
+        conf.insert_json5("listen/endpoints", _json_list(opts.listen))
+    if opts.connect:
+        conf.insert_json5("connect/endpoints", _json_list(opts.connect))
+    return conf
+
+
+def _json_list(items: list[str]) -> str:
+    return "[" + ", ".join(f'"{x}"' for x in items) + "]"
+
+
+class SwarmBus:
+    """One Zenoh session of a ground process (module docstring)."""
+
+    def __init__(self, opts: ZenohOptions, swarm: str, local_ids: list[int]) -> None:
+        self.swarm = swarm
+        self.local_ids = list(local_ids)
+        self.session = zenoh.open(make_config(opts))
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._r, self._w = os.pipe()
+        os.set_blocking(self._r, False)
+        os.set_blocking(self._w, False)
+        self.alive: set[int] = set()
+        self.departed: list[int] = []
+        self.arrived: list[int] = []
+        self._lock = threading.Lock()
+        self.samples_rx = 0
+        self.samples_tx = 0
+        self.samples_bad = 0
+        self._pubs = {i: self.session.declare_publisher(state_key(swarm, i))
+                      for i in self.local_ids}
+        self._status_pub = self.session.declare_publisher(status_key(swarm))
+        self._sub = self.session.declare_subscriber(all_states(swarm), self._on_sample)
+        self._tokens = [self.session.liveliness().declare_token(alive_key(swarm, i))
+                        for i in self.local_ids]
+        self._live_sub = self.session.liveliness().declare_subscriber(
+            all_alive(swarm), self._on_liveliness, history=True)
+
+    # -- Zenoh threads ------------------------------------------------------------------
+    def _on_sample(self, sample) -> None:
+        try:
+            s = StateSample.decode(sample.payload.to_bytes())
+            if aircraft_id_of(sample.key_expr) != s.aircraft_id:
+                raise PayloadError("key and payload name different aircraft")
+        except (PayloadError, ValueError):
+            self.samples_bad += 1
+            return
+        # Samples of aircraft whose agents run in this process come back through the shared
+        # session like any other: agents learn of each other only over Zenoh.
+        self.samples_rx += 1
+        self.inbox.put(s)
+        self._wake()
+
+    def _on_liveliness(self, sample) -> None:
+        try:
+            aid = aircraft_id_of(sample.key_expr)
+        except PayloadError:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                if aid not in self.alive:
+                    self.alive.add(aid)
+                    self.arrived.append(aid)
+            else:
+                self.alive.discard(aid)
+                self.departed.append(aid)
+        self._wake()
+
+    def _wake(self) -> None:
+        try:
+            os.write(self._w, b"x")
+        except BlockingIOError:
+            pass  # the pipe is full: the service is awake anyway
+
+    # -- service thread -----------------------------------------------------------------
+    def fileno(self) -> int:
+        return self._r
+
+    def drain(self) -> list[StateSample]:
+        try:
+            while os.read(self._r, 4096):
+                pass
+        except BlockingIOError:
+            pass
+        out = []
+        while True:
+            try:
+                out.append(self.inbox.get_nowait())
+            except queue.Empty:
+                return out
+
+    def membership_changes(self) -> tuple[list[int], list[int]]:
+        with self._lock:
+            arrived, departed = self.arrived, self.departed
+            self.arrived, self.departed = [], []
+        return arrived, departed
+
+    def members(self) -> set[int]:
+        with self._lock:
+            return set(self.alive)
+
+    def publish(self, sample: StateSample) -> None:
+        self._pubs[sample.aircraft_id].put(sample.encode())
+        self.samples_tx += 1
+
+    def publish_status(self, text: str) -> None:
+        self._status_pub.put(text.encode())
+
+    def close(self) -> None:
+        for t in self._tokens:
+            t.undeclare()
+        self.session.close()
+        os.close(self._r)
+        os.close(self._w)

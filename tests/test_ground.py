@@ -1,0 +1,239 @@
+"""The swarm end to end: airframe processes, the ground service over Zenoh, ``quadswarm run``.
+
+Real processes, real UDP (127.0.0.1, free ports), real Zenoh sessions; every test stops the
+processes it started.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from ground.log import Log, read_log
+from ground.scenario import load_scenario
+from ground.simulate import run_fixed_step
+
+PY = sys.executable
+
+
+def _free_base(n: int) -> int:
+    """A base port B with B+I and B+5000+I free for I < n (the --base-port scheme)."""
+    for _ in range(200):
+        b = random.randint(30000, 31500)
+        try:
+            socks = []
+            for p in [b + i for i in range(n)] + [b + 5000 + i for i in range(n)]:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.bind(("127.0.0.1", p))
+                socks.append(s)
+            for s in socks:
+                s.close()
+            return b
+        except OSError:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+def _free_tcp() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ours_running(tag: str) -> list[int]:
+    """PIDs of live processes whose command line contains ``tag``."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        if tag in cmd and state != "Z":
+            out.append(int(d.name))
+    return out
+
+
+class Swarm:
+    """Airframe and ground processes started by a test, stopped on exit."""
+
+    def __init__(self, tmp: Path, scenario: str = "paper", n: int = 6) -> None:
+        self.tmp = tmp
+        self.scenario = scenario
+        self.n = n
+        self.base = _free_base(n)
+        self.zenoh = f"tcp/127.0.0.1:{_free_tcp()}"
+        self.procs: list[subprocess.Popen] = []
+
+    def airframes(self, realtime: bool = False, extra: tuple = ()) -> list[subprocess.Popen]:
+        out = []
+        for i in range(self.n):
+            cmd = [PY, "-m", "sitl.airframe", "--instance", str(i), "--scenario", self.scenario,
+                   "--base-port", str(self.base), "--quiet", *extra]
+            if realtime:
+                cmd.append("--realtime")
+            log = open(self.tmp / f"airframe-{i}.log", "w")  # noqa: SIM115
+            p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+            self.procs.append(p)
+            out.append(p)
+        return out
+
+    def ground(self, *args: str, listen: bool = True, name: str = "ground") -> subprocess.Popen:
+        z = ["--zenoh-listen", self.zenoh] if listen else ["--zenoh-connect", self.zenoh]
+        cmd = [PY, "-m", "ground.service", "--scenario", self.scenario, "--base-port",
+               str(self.base), "--bind", "127.0.0.1", "--quiet", *z, *args]
+        log = open(self.tmp / f"{name}.log", "w")  # noqa: SIM115
+        p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+        self.procs.append(p)
+        return p
+
+    def stop(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def swarm(tmp_path):
+    s = Swarm(tmp_path)
+    yield s
+    s.stop()
+
+
+def _compare_with_in_process(out: Path) -> float:
+    d = read_log(out / "log.csv")
+    r = run_fixed_step(load_scenario("paper"), duration_s=float(d.t[-1]), progress=False)
+    ref = Log(r.columns, r.rows, d.n_aircraft)
+    assert len(ref.t) == len(d.t) and np.allclose(ref.t, d.t)
+    return float(np.max(np.linalg.norm(ref.positions() - d.positions(), axis=-1)))
+
+
+def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path):
+    """Acceptance 1 on a CI horizon (the full 180 s is `quadswarm bench run`): the
+    distributed lockstep run equals the in-process fixed-step run up to the float32 wire."""
+    out = tmp_path / "run"
+    base = _free_base(6)
+    proc = subprocess.run([PY, "-m", "ground.cli", "run", "--scenario", "paper", "--out",
+                           str(out), "--duration", "6", "--base-port", str(base), "--quiet",
+                           "--timeout", "400"], capture_output=True, text=True, timeout=500)
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["mode"] == "distributed-lockstep" and s["completed"] is True
+    assert s["duration_s"] == pytest.approx(6.0)
+    assert _compare_with_in_process(out) <= 0.01
+    link = s["link_statistics"]
+    assert sorted(link) == [str(i) for i in range(1, 7)]
+    for st in link.values():
+        assert st["odometry_received"] >= 1500 and st["commands_sent"] >= 1500
+        assert st["mavlink_bad_dropped"] == 0
+        assert st["airframe_counters"]["QS_RX_OK"] > 1500
+    assert s["zenoh_samples_received"] >= 6 * 1500  # round 1 of every step, at least
+    assert (out / "figures" / "fig1_trajectories.png").exists()
+    run = json.loads((out / "run.json").read_text())
+    assert run["completed"] and set(run["exit_codes"].values()) == {0}
+    assert not _ours_running(str(base))
+
+
+def test_outside_zenoh_subscriber_decodes_live_states(swarm, tmp_path):
+    """Acceptance 4: a few lines of zenoh-python on quadswarm/** decode the documented
+    layout of a live run."""
+    swarm.airframes()
+    g = swarm.ground("--duration", "4", "--swarm", "demo")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", f'["{swarm.zenoh}"]')
+    got: list[tuple[str, tuple]] = []
+    status: list[dict] = []
+
+    def on_sample(sample):
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        if key.endswith("/state"):
+            got.append((key, struct.unpack("<4sHBBIQd19d", data)))
+        elif key.endswith("/status"):
+            status.append(json.loads(data))
+
+    with zenoh.open(conf) as session:
+        session.declare_subscriber("quadswarm/**", on_sample)
+        deadline = time.monotonic() + 120
+        while g.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+    assert g.returncode == 0, (tmp_path / "ground.log").read_text()
+    assert len(got) > 100
+    key, v = got[-1]
+    assert v[0] == b"QSWS" and v[1] == 1
+    assert key == f"quadswarm/demo/aircraft/{v[4]}/state"
+    pos = np.array(v[7:10])
+    q = np.array(v[19:23])
+    assert 10.0 < pos[2] < 90.0 and abs(np.linalg.norm(q) - 1.0) < 1e-6
+    assert {k.split("/")[3] for k, _ in got} == {str(i) for i in range(1, 7)}
+
+
+def test_malformed_zenoh_samples_are_counted_not_fatal(swarm, tmp_path):
+    swarm.airframes()
+    out = tmp_path / "out"
+    g = swarm.ground("--duration", "3", "--out", str(out))
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", f'["{swarm.zenoh}"]')
+    with zenoh.open(conf) as session:
+        pub = session.declare_publisher("quadswarm/default/aircraft/3/state")
+        deadline = time.monotonic() + 120
+        while g.poll() is None and time.monotonic() < deadline:
+            pub.put(b"\x00" * 37)
+            pub.put(os.urandom(180))
+            time.sleep(0.01)
+    assert g.returncode == 0, (tmp_path / "ground.log").read_text()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["zenoh_samples_bad"] > 10 and s["completed"] is True
+
+
+def test_realtime_run_and_an_agent_killed_mid_run(swarm, tmp_path):
+    """Acceptance 2 and 3 (short horizon): real-time mode; the agent of aircraft 6 runs in
+    its own process and is killed: its airframe fails safe, the others see the departure
+    through liveliness and keep flying without collision."""
+    swarm.airframes(realtime=True, extra=("--fs-action", "hover"))
+    out = tmp_path / "out"
+    main = swarm.ground("--realtime", "--duration", "12", "--aircraft", "0", "1", "2", "3",
+                        "4", "--out", str(out), name="ground-main")
+    time.sleep(0.5)
+    lone = swarm.ground("--realtime", "--duration", "60", "--aircraft", "5", listen=False,
+                        name="ground-6")
+    time.sleep(8.0)
+    assert lone.poll() is None, (tmp_path / "ground-6.log").read_text()
+    lone.kill()  # SIGKILL: no goodbye; liveliness must notice
+    lone.wait()
+    deadline = time.monotonic() + 120
+    while main.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert main.returncode == 0, (tmp_path / "ground-main.log").read_text()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["mode"] == "distributed-realtime" and s["completed"] is True
+    assert [d["aircraft"] for d in s["departures"]] == [6]
+    assert s["min_separation_seen_m"] > 10.0  # no collision among the flying aircraft
+    assert s["command_latency_us"]["count"] > 1000
+    log6 = (tmp_path / "airframe-5.log").read_text().lower()
+    assert "failsafe" in log6
