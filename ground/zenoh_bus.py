@@ -90,6 +90,10 @@ def make_config(opts: ZenohOptions) -> zenoh.Config:
         conf.insert_json5("listen/endpoints", _json_list(opts.listen))
     if opts.connect:
         conf.insert_json5("connect/endpoints", _json_list(opts.connect))
+        # A peer that starts before the one it connects to keeps trying, quickly: processes
+        # of a swarm start in any order.
+        conf.insert_json5("connect/retry", '{"period_init_ms": 100, "period_max_ms": 1000, '
+                                          '"period_increase_factor": 2}')
     return conf
 
 

@@ -53,6 +53,28 @@ def _free_tcp() -> int:
         return s.getsockname()[1]
 
 
+def _wait_listening(endpoint: str, timeout: float = 120.0) -> None:
+    """Block until something accepts TCP connections on a ``tcp/HOST:PORT`` endpoint."""
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise TimeoutError(f"nothing listening on {endpoint}")
+
+
+def _client_config(endpoint: str) -> zenoh.Config:
+    _wait_listening(endpoint)
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    return conf
+
+
 def _ours_running(tag: str) -> list[int]:
     """PIDs of live processes whose command line contains ``tag``."""
     out = []
@@ -160,10 +182,7 @@ def test_outside_zenoh_subscriber_decodes_live_states(swarm, tmp_path):
     layout of a live run."""
     swarm.airframes()
     g = swarm.ground("--duration", "4", "--swarm", "demo")
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", f'["{swarm.zenoh}"]')
+    conf = _client_config(swarm.zenoh)
     got: list[tuple[str, tuple]] = []
     status: list[dict] = []
 
@@ -195,10 +214,7 @@ def test_malformed_zenoh_samples_are_counted_not_fatal(swarm, tmp_path):
     swarm.airframes()
     out = tmp_path / "out"
     g = swarm.ground("--duration", "3", "--out", str(out))
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", f'["{swarm.zenoh}"]')
+    conf = _client_config(swarm.zenoh)
     with zenoh.open(conf) as session:
         pub = session.declare_publisher("quadswarm/default/aircraft/3/state")
         deadline = time.monotonic() + 120
@@ -219,7 +235,7 @@ def test_realtime_run_and_an_agent_killed_mid_run(swarm, tmp_path):
     out = tmp_path / "out"
     main = swarm.ground("--realtime", "--duration", "12", "--aircraft", "0", "1", "2", "3",
                         "4", "--out", str(out), name="ground-main")
-    time.sleep(0.5)
+    _wait_listening(swarm.zenoh)
     lone = swarm.ground("--realtime", "--duration", "60", "--aircraft", "5", listen=False,
                         name="ground-6")
     time.sleep(8.0)
