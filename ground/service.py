@@ -86,6 +86,7 @@ class LinkStats:
     mavlink_bad: int = 0
     mavlink_ignored: int = 0
     odometry_rx: int = 0
+    odometry_skipped: int = 0
     commands_tx: int = 0
     command_resends: int = 0
     airframe: dict = field(default_factory=dict)
@@ -322,6 +323,8 @@ class GroundService:
 
     def _poll(self, timeout: float) -> None:
         fds = [a.link.fileno() for a in self.agents] + [self.bus.fileno()]
+        for s in self.bus.drain():  # first: in real time the newest neighbour data counts
+            self._on_sample(s)
         try:
             ready, _, _ = select.select(fds, [], [], timeout)
         except InterruptedError:
@@ -338,7 +341,14 @@ class GroundService:
                     self._on_sample(s)
             else:
                 agent = self.by_fd[fd]
-                for m in agent.link.receive():
+                msgs = agent.link.receive()
+                if self.realtime:
+                    # Only the newest telemetry is worth a command; older queued steps are
+                    # superseded (counted as skipped).
+                    odo = [m for m in msgs if m.get_type() == "ODOMETRY"]
+                    agent.link.stats.odometry_skipped += max(0, len(odo) - 1)
+                    msgs = [m for m in msgs if m.get_type() != "ODOMETRY"] + odo[-1:]
+                for m in msgs:
                     self._on_mavlink(agent, m)
         arrived, departed = self.bus.membership_changes()
         for aid in departed:
@@ -418,10 +428,20 @@ class GroundService:
 
     def _loop(self) -> None:
         while not self._stopping and not all(a.done for a in self.agents):
-            self._poll(0.2)
+            # Samples from other processes arrive in Zenoh's FIFO without waking select:
+            # poll briefly while an agent waits for them.
+            waiting = not self.realtime and any(
+                a.round in (1, 2, 3) and not a.done for a in self.agents)
+            self._poll(0.0002 if waiting else 0.05)
             if not self.realtime:
-                for a in self.agents:
-                    self._advance_lockstep(a)
+                progress = True
+                while progress:
+                    before = [a.round for a in self.agents]
+                    for a in self.agents:
+                        self._advance_lockstep(a)
+                    for smp in self.bus.drain():
+                        self._on_sample(smp)
+                    progress = before != [a.round for a in self.agents]
             self._status()
 
     def _status(self) -> None:
@@ -572,7 +592,10 @@ class GroundService:
             if got is None:
                 continue
             s, t_rx = got
-            if now - t_rx > self.neighbour_timeout:
+            # Silent both on the wall clock and in simulation time (a stall of this process
+            # alone is not a neighbour's silence).
+            if (now - t_rx > self.neighbour_timeout
+                    and agent.time_s - s.time_s > self.neighbour_timeout):
                 if j not in self.dropped:
                     log.warning("aircraft %d silent for %.2f s: dropped from the neighbour "
                                 "set", j, now - t_rx)
@@ -669,7 +692,8 @@ class GroundService:
             link[str(a.aircraft_id)] = {
                 "mavlink_packets_received": st.mavlink_rx, "mavlink_packets_sent": st.mavlink_tx,
                 "mavlink_bad_dropped": st.mavlink_bad, "mavlink_other_system": st.mavlink_ignored,
-                "odometry_received": st.odometry_rx, "commands_sent": st.commands_tx,
+                "odometry_received": st.odometry_rx, "odometry_skipped": st.odometry_skipped,
+                "commands_sent": st.commands_tx,
                 "command_resends": st.command_resends, "airframe_counters": st.airframe}
         lat = np.array(self.latency_us) if self.latency_us else np.array([math.nan])
         out = {"ground_cpu_s": time.process_time(),

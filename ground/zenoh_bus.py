@@ -12,16 +12,15 @@ Configuration (:func:`make_config`):
 :class:`SwarmBus` publishes this process's aircraft states on
 ``quadswarm/<swarm>/aircraft/<id>/state`` (:mod:`protocol.zenoh_schema`), receives every
 other aircraft's samples through one subscriber per process, and tracks membership with
-liveliness tokens on ``.../alive``. Received samples are handed to the service thread by a
-queue plus a self-pipe, so the service can wait on sockets and Zenoh in one ``select``.
-Malformed payloads are dropped and counted, never raised into Zenoh's threads.
+liveliness tokens on ``.../alive``. Received samples wait in Zenoh's FIFO until the service
+thread drains them (:meth:`SwarmBus.drain`); membership changes arrive by callback and wake
+the service through a self-pipe it selects on. Malformed payloads are dropped and counted.
 """
 
 from __future__ import annotations
 
 import logging
 import os
-import queue
 import threading
 from dataclasses import dataclass, field
 
@@ -108,7 +107,6 @@ class SwarmBus:
         self.swarm = swarm
         self.local_ids = list(local_ids)
         self.session = zenoh.open(make_config(opts))
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._r, self._w = os.pipe()
         os.set_blocking(self._r, False)
         os.set_blocking(self._w, False)
@@ -122,26 +120,17 @@ class SwarmBus:
         self._pubs = {i: self.session.declare_publisher(state_key(swarm, i))
                       for i in self.local_ids}
         self._status_pub = self.session.declare_publisher(status_key(swarm))
-        self._sub = self.session.declare_subscriber(all_states(swarm), self._on_sample)
+        # Samples queue in Zenoh's own (Rust) FIFO and the service thread takes them with
+        # try_recv: no Python callback thread competing for the GIL, and a sample published
+        # by this session is there the moment put() returns.
+        self._sub = self.session.declare_subscriber(all_states(swarm),
+                                                    zenoh.handlers.FifoChannel(1 << 16))
         self._tokens = [self.session.liveliness().declare_token(alive_key(swarm, i))
                         for i in self.local_ids]
         self._live_sub = self.session.liveliness().declare_subscriber(
             all_alive(swarm), self._on_liveliness, history=True)
 
     # -- Zenoh threads ------------------------------------------------------------------
-    def _on_sample(self, sample) -> None:
-        try:
-            s = StateSample.decode(sample.payload.to_bytes())
-            if aircraft_id_of(sample.key_expr) != s.aircraft_id:
-                raise PayloadError("key and payload name different aircraft")
-        except (PayloadError, ValueError):
-            self.samples_bad += 1
-            return
-        # Samples of aircraft whose agents run in this process come back through the shared
-        # session like any other: agents learn of each other only over Zenoh.
-        self.samples_rx += 1
-        self.inbox.put(s)
-        self._wake()
 
     def _on_liveliness(self, sample) -> None:
         try:
@@ -169,17 +158,31 @@ class SwarmBus:
         return self._r
 
     def drain(self) -> list[StateSample]:
+        """Every state sample received since the last call; malformed ones are counted.
+
+        Samples of aircraft whose agents run in this process come back through the session
+        like any other: agents learn of each other only over Zenoh.
+        """
         try:
             while os.read(self._r, 4096):
                 pass
         except BlockingIOError:
             pass
         out = []
+        recv = self._sub.try_recv
         while True:
-            try:
-                out.append(self.inbox.get_nowait())
-            except queue.Empty:
+            sample = recv()
+            if sample is None:
                 return out
+            try:
+                s = StateSample.decode(sample.payload.to_bytes())
+                if aircraft_id_of(sample.key_expr) != s.aircraft_id:
+                    raise PayloadError("key and payload name different aircraft")
+            except (PayloadError, ValueError):
+                self.samples_bad += 1
+                continue
+            self.samples_rx += 1
+            out.append(s)
 
     def membership_changes(self) -> tuple[list[int], list[int]]:
         with self._lock:

@@ -121,12 +121,11 @@ class StateSample:
         order = v[2]
         if order not in (1, 2, 3):
             raise PayloadError(f"bad derivative order {order}")
-        d = np.array(v[7:], dtype=float)
-        s = cls(aircraft_id=v[4], sequence=v[5], time_s=v[6], position_m=d[0:3],
-                velocity_m_s=d[3:6], acceleration_m_s2=d[6:9], jerk_m_s3=d[9:12],
-                quaternion=d[12:16], body_rate_rad_s=d[16:19], order=order, flags=v[3])
-        needed = 6 + 3 * (order - 1)
-        if not (math.isfinite(s.time_s) and np.all(np.isfinite(d[:needed]))
-                and np.all(np.isfinite(d[12:19]))):
+        needed = 7 + 6 + 3 * (order - 1)
+        fin = math.isfinite
+        if not (fin(v[6]) and all(map(fin, v[7:needed])) and all(map(fin, v[19:26]))):
             raise PayloadError("non-finite values in a state payload")
-        return s
+        d = np.array(v[7:], dtype=float)  # one array; the fields are views of it
+        return cls(aircraft_id=v[4], sequence=v[5], time_s=v[6], position_m=d[0:3],
+                   velocity_m_s=d[3:6], acceleration_m_s2=d[6:9], jerk_m_s3=d[9:12],
+                   quaternion=d[12:16], body_rate_rad_s=d[16:19], order=order, flags=v[3])
