@@ -403,6 +403,17 @@ def swarm_stage1(
 
 
 @njit(**_JIT)
+def unpack_swarm(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Positions, velocities, unit quaternions and body rates of a swarm state (N,13)."""
+    n = X.shape[0]
+    Q = np.empty((n, 4))
+    for i in range(n):
+        q = X[i, 6:10]
+        Q[i] = q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    return X[:, 0:3].copy(), X[:, 3:6].copy(), Q, X[:, 10:13].copy()
+
+
+@njit(**_JIT)
 def exact_closed_loop(
     X: np.ndarray, eta_d: np.ndarray, psi_d: np.ndarray, mass: np.ndarray, J: np.ndarray,
     L: np.ndarray, E: np.ndarray, g: float,
@@ -415,13 +426,7 @@ def exact_closed_loop(
     :func:`stage2_exact`.
     """
     n = X.shape[0]
-    P = X[:, 0:3].copy()
-    V = X[:, 3:6].copy()
-    Q = np.empty((n, 4))
-    for i in range(n):
-        q = X[i, 6:10]
-        Q[i] = q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-    W = X[:, 10:13].copy()
+    P, V, Q, W = unpack_swarm(X)
     ACC = np.empty((n, 3))
     JERK = np.empty((n, 3))
     f_cap = np.full(n, math.inf)

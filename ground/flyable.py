@@ -47,6 +47,7 @@ from ground.controller import (
     desired_attitude,
     error_quaternion,
     swarm_stage1,
+    unpack_swarm,
 )
 from sitl.quaternion import R1, cross, matTvec, matvec, quat_conjugate, quat_multiply
 
@@ -218,13 +219,7 @@ def flyable_swarm_control(
     each aircraft's applied thrust capped at 4 f_max and the finite beta guard at chi_floor.
     """
     n = X.shape[0]
-    P_ = X[:, 0:3].copy()
-    V_ = X[:, 3:6].copy()
-    Q = np.empty((n, 4))
-    for i in range(n):
-        q = X[i, 6:10]
-        Q[i] = q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-    W = X[:, 10:13].copy()
+    P_, V_, Q, W = unpack_swarm(X)
     ACC = np.empty((n, 3))
     JERK = np.empty((n, 3))
     f_cap = 4.0 * f_max

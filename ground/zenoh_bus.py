@@ -107,6 +107,7 @@ class SwarmBus:
         self.swarm = swarm
         self.local_ids = list(local_ids)
         self.session = zenoh.open(make_config(opts))
+        self._closed = False
         self._r, self._w = os.pipe()
         os.set_blocking(self._r, False)
         os.set_blocking(self._w, False)
@@ -148,10 +149,14 @@ class SwarmBus:
         self._wake()
 
     def _wake(self) -> None:
+        if self._closed:
+            return
         try:
             os.write(self._w, b"x")
         except BlockingIOError:
             pass  # the pipe is full: the service is awake anyway
+        except OSError:
+            pass  # closing: a late liveliness callback
 
     # -- service thread -----------------------------------------------------------------
     def fileno(self) -> int:
@@ -202,6 +207,8 @@ class SwarmBus:
         self._status_pub.put(text.encode())
 
     def close(self) -> None:
+        self._closed = True
+        self._live_sub.undeclare()
         for t in self._tokens:
             t.undeclare()
         self.session.close()
