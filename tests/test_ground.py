@@ -238,8 +238,16 @@ def test_realtime_run_and_an_agent_killed_mid_run(swarm, tmp_path):
     _wait_listening(swarm.zenoh)
     lone = swarm.ground("--realtime", "--duration", "60", "--aircraft", "5", listen=False,
                         name="ground-6")
-    time.sleep(8.0)
-    assert lone.poll() is None, (tmp_path / "ground-6.log").read_text()
+    flying: list[float] = []
+    with zenoh.open(_client_config(swarm.zenoh)) as session:
+        session.declare_subscriber(
+            "quadswarm/default/status",
+            lambda smp: flying.append(json.loads(smp.payload.to_bytes())["time_s"]))
+        deadline = time.monotonic() + 120
+        while not (flying and flying[-1] > 4.0) and time.monotonic() < deadline:
+            assert lone.poll() is None, (tmp_path / "ground-6.log").read_text()
+            time.sleep(0.1)
+    assert flying and flying[-1] > 4.0, "the swarm never took off"
     lone.kill()  # SIGKILL: no goodbye; liveliness must notice
     lone.wait()
     deadline = time.monotonic() + 120
