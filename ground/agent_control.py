@@ -14,8 +14,8 @@ passes, exchanging what the next pass needs in between (over Zenoh in the ground
 Each pass is the centralised :func:`ground.controller.swarm_stage1` restricted to one
 aircraft, with the neighbours given in ascending id order: a distributed run computes the
 same numbers as an in-process run fed the same states. Neighbours whose chi_ij >= b are
-skipped after one dot product, so their acceleration and jerk are never read (and an agent
-need not wait for them in passes 2 and 3: :func:`active_neighbours`).
+skipped after one dot product, so their acceleration and jerk are never read: an agent
+need not wait for them in passes 2 and 3 (``AircraftControl.chi`` after pass 1 says which).
 """
 
 from __future__ import annotations
@@ -39,28 +39,6 @@ from ground.flyable import FlyableGains, allocate_thrust_priority, flyable_stage
 
 _JIT = {"cache": True}
 _NO_CHI = np.empty(0)
-
-
-@njit(**_JIT)
-def _chi0(p, v, vd, nb_p, nb_v, K) -> np.ndarray:
-    m = nb_p.shape[0]
-    out = np.empty(m)
-    for j in range(m):
-        c = 0.0
-        for k in range(3):
-            eij = p[k] - nb_p[j, k]
-            ve = v[k] - vd[k]
-            vje = nb_v[j, k] - vd[k]
-            c += eij * (K[k] * eij + ve + 0.5 * ve ** 3 - vje - 0.5 * vje ** 3)
-        out[j] = c
-    return out
-
-
-def active_neighbours(p, v, eta_d, nb_p, nb_v, K, b: float) -> np.ndarray:
-    """Mask of neighbours with chi_ij < b (26): only they enter Omega_i (Remark 4.2)."""
-    if len(nb_p) == 0:
-        return np.zeros(0, dtype=bool)
-    return _chi0(p, v, eta_d[1], nb_p, nb_v, K) < b
 
 
 @njit(**_JIT)

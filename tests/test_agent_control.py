@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ground import controller as C
-from ground.agent_control import AircraftControl, active_neighbours
+from ground.agent_control import AircraftControl
 from ground.flyable import FlyableGains, flyable_swarm_control
 from ground.scenario import load_scenario
 from ground.simulate import FlyableController, SwarmModel, run_fixed_step
@@ -70,18 +70,22 @@ def test_exact_agents_equal_the_centralised_exact_controller():
     np.testing.assert_array_equal(rot, dg.rotor_n)
 
 
-def test_active_neighbours_is_the_chi_below_b_test():
+def test_pass_one_reports_chi_as_stage_1_evaluates_it():
+    """Which neighbours an agent waits for in passes 2-3: those with chi_ij < b."""
     s = load_scenario("paper")
     model = SwarmModel(s)
     X = model.initial_states()
-    eta_d, _ = model.references(0.0)
-    m = active_neighbours(X[4, 0:3], X[4, 3:6], eta_d[4], X[[0, 1, 5], 0:3], X[[0, 1, 5], 3:6],
-                          model.K, model.b)
-    # aircraft 5 and 6 start 50 m apart on the z axis, 1 and 2 35 m away: chi = 625, 312 > b
-    assert m.tolist() == [False, False, False]
-    m = active_neighbours(X[4, 0:3], X[4, 3:6], eta_d[4], np.array([X[4, 0:3] + [0, 0, 5.0]]),
-                          np.zeros((1, 3)), model.K, model.b)
-    assert m.tolist() == [True]
+    eta_d, psi_d = model.references(0.0)
+    ag = _agents(s, "flyable")[4]
+    nb = [0, 1, 5]
+    ag.pass_acceleration(X[4, 0:3], X[4, 3:6], X[4, 6:10], X[4, 10:13], X[nb, 0:3],
+                         X[nb, 3:6], eta_d[4], psi_d[4])
+    # aircraft 5 and 6 start 50 m apart on the z axis, 1 and 2 35 m away: chi = 625, 312.5
+    np.testing.assert_allclose(ag.chi, [312.5, 312.5, 625.0])
+    near = X[4, 0:3] + [0.0, 0.0, 5.0]
+    ag.pass_acceleration(X[4, 0:3], X[4, 3:6], X[4, 6:10], X[4, 10:13], near[None, :],
+                         np.zeros((1, 3)), eta_d[4], psi_d[4])
+    assert ag.chi[0] < model.b
 
 
 def _state_from_row(s, row):
