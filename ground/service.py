@@ -64,7 +64,7 @@ from ground.zenoh_bus import SwarmBus, ZenohOptions, add_zenoh_arguments
 from protocol import frames, ports
 from protocol import mavlink as pm
 from protocol.mavlink import M
-from protocol.zenoh_schema import StateSample
+from protocol.zenoh_schema import StateSample, encode_state
 
 log = logging.getLogger("quadswarm.ground")
 
@@ -235,14 +235,11 @@ class Agent:
                                               pm.FLAG_LOCKSTEP)
 
 
-def _sample_from(agent: Agent, order: int) -> StateSample:
-    X = agent.state
-    return StateSample(
-        aircraft_id=agent.aircraft_id, sequence=agent.step, time_s=agent.time_s,
-        position_m=X[0:3], velocity_m_s=X[3:6], quaternion=X[6:10], body_rate_rad_s=X[10:13],
-        acceleration_m_s2=agent.acc if order >= 2 else np.full(3, np.nan),
-        jerk_m_s3=agent.jerk if order >= 3 else np.full(3, np.nan), order=order,
-        flags=(1 if agent.armed else 0) | (4 if agent.crashed else 0))
+def _sample_from(agent: Agent, order: int) -> bytes:
+    """The agent's state payload of the current step (protocol.zenoh_schema)."""
+    return encode_state(agent.aircraft_id, agent.step, agent.time_s, order,
+                        (1 if agent.armed else 0) | (4 if agent.crashed else 0),
+                        agent.state, agent.acc, agent.jerk)
 
 
 class GroundService:
@@ -480,7 +477,7 @@ class GroundService:
             self._command_realtime(agent)
             return
         agent.round = 1
-        self.bus.publish(_sample_from(agent, 1))
+        self.bus.publish(_sample_from(agent, 1), agent.aircraft_id)
 
     def _on_sample(self, s: StateSample) -> None:
         if s.aircraft_id in self.dropped:
@@ -527,11 +524,11 @@ class GroundService:
                 nbs = self._neighbours(agent)
                 if not all(j in slot for j in nbs):
                     return
-                have = [slot[j] for j in nbs]
+                D = _data(slot, nbs)
                 X = agent.state
                 agent.eta_d, agent.psi_d = self._reference(agent)
-                P = _stack(have, "position_m")
-                V = _stack(have, "velocity_m_s")
+                P = D[:, 0:3]
+                V = D[:, 3:6]
                 agent.nb_positions = P
                 agent.nb_ids_used = nbs
                 agent.acc = agent.control.pass_acceleration(
@@ -544,23 +541,24 @@ class GroundService:
                 agent.publish_rounds = bool(np.any(chi < b + 1e-9 * (abs(b) + 1.0)))
                 agent.round = 2
                 if agent.publish_rounds:
-                    self.bus.publish(_sample_from(agent, 2))
+                    self.bus.publish(_sample_from(agent, 2), agent.aircraft_id)
             elif agent.round == 2:
                 if not all(j in slot and slot[j].order >= 2 for j in agent.active):
                     return
-                act = [slot[j] for j in agent.active]
+                D = _data(slot, agent.active)
                 X = agent.state
-                P, V, A = _nb_arrays(agent, act, 2)
+                P, V, A = D[:, 0:3], D[:, 3:6], D[:, 6:9]
                 agent.jerk = agent.control.pass_jerk(X[0:3], X[3:6], X[6:10], X[10:13],
                                                      agent.acc, P, V, A, agent.eta_d,
                                                      agent.psi_d)
                 agent.round = 3
                 if agent.publish_rounds:
-                    self.bus.publish(_sample_from(agent, 3))
+                    self.bus.publish(_sample_from(agent, 3), agent.aircraft_id)
             elif agent.round == 3:
                 if not all(j in slot and slot[j].order >= 3 for j in agent.active):
                     return
-                self._command(agent, _nb_arrays(agent, [slot[j] for j in agent.active], 3))
+                D = _data(slot, agent.active)
+                self._command(agent, (D[:, 0:3], D[:, 3:6], D[:, 6:9], D[:, 9:12]))
                 return
             else:
                 return
@@ -619,7 +617,7 @@ class GroundService:
         agent.jerk = c.pass_jerk(X[0:3], X[3:6], X[6:10], X[10:13], agent.acc, P, V, A,
                                  agent.eta_d, agent.psi_d)
         self._command(agent, (P, V, A, Jk))
-        self.bus.publish(_sample_from(agent, 3))
+        self.bus.publish(_sample_from(agent, 3), agent.aircraft_id)
         agent.round = 0
 
     def _prune(self) -> None:
@@ -749,12 +747,11 @@ def _stack(samples: list, name: str) -> np.ndarray:
     return np.array([getattr(s, name) for s in samples], dtype=float)
 
 
-def _nb_arrays(agent: Agent, act: list, order: int) -> tuple:
-    P = _stack(act, "position_m")
-    V = _stack(act, "velocity_m_s")
-    A = _stack(act, "acceleration_m_s2")
-    Jk = _stack(act, "jerk_m_s3") if order >= 3 else np.zeros_like(P)
-    return (P, V, A, Jk) if order >= 3 else (P, V, A)
+def _data(slot: dict, ids: list[int]) -> np.ndarray:
+    """(len(ids), 19) payload floats of the given aircraft's samples, in ``ids`` order."""
+    if not ids:
+        return np.zeros((0, 19))
+    return np.array([slot[j].data for j in ids])
 
 
 def _extrapolate(s: StateSample, t: float) -> StateSample:

@@ -199,8 +199,12 @@ class SwarmBus:
         with self._lock:
             return set(self.alive)
 
-    def publish(self, sample: StateSample) -> None:
-        self._pubs[sample.aircraft_id].put(sample.encode())
+    def publish(self, sample: StateSample | bytes, aircraft_id: int | None = None) -> None:
+        """Publish a state sample (or its encoded payload, naming ``aircraft_id``)."""
+        if isinstance(sample, bytes):
+            self._pubs[aircraft_id].put(sample)
+        else:
+            self._pubs[sample.aircraft_id].put(sample.encode())
         self.samples_tx += 1
 
     def publish_status(self, text: str) -> None:

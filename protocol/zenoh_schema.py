@@ -86,9 +86,26 @@ def aircraft_id_of(key: str) -> int:
         raise PayloadError(f"not an aircraft key: {key!r}") from exc
 
 
-@dataclass
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+def encode_state(aircraft_id: int, sequence: int, time_s: float, order: int, flags: int,
+                 x, acceleration=None, jerk=None) -> bytes:
+    """The version-1 payload of a paper 13-state ``x`` (position, velocity, quaternion,
+    rates) and, for orders 2 and 3, its acceleration and jerk — without building a
+    :class:`StateSample` (the ground service's per-step path)."""
+    a = acceleration if order >= 2 else _NAN3
+    j = jerk if order >= 3 else _NAN3
+    return _FMT.pack(MAGIC, VERSION, order, flags, aircraft_id, sequence, time_s,
+                     x[0], x[1], x[2], x[3], x[4], x[5], a[0], a[1], a[2], j[0], j[1], j[2],
+                     x[6], x[7], x[8], x[9], x[10], x[11], x[12])
+
+
+@dataclass(slots=True)
 class StateSample:
-    """One aircraft's state at one control step (payload version 1)."""
+    """One aircraft's state at one control step (payload version 1). ``data`` holds the 19
+    floats in payload order (position, velocity, acceleration, jerk, quaternion, rates);
+    the named fields are views of it when decoded."""
 
     aircraft_id: int
     sequence: int
@@ -101,6 +118,7 @@ class StateSample:
     jerk_m_s3: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     order: int = 1
     flags: int = 0
+    data: np.ndarray | None = None
 
     def encode(self) -> bytes:
         return _FMT.pack(
@@ -128,4 +146,5 @@ class StateSample:
         d = np.array(v[7:], dtype=float)  # one array; the fields are views of it
         return cls(aircraft_id=v[4], sequence=v[5], time_s=v[6], position_m=d[0:3],
                    velocity_m_s=d[3:6], acceleration_m_s2=d[6:9], jerk_m_s3=d[9:12],
-                   quaternion=d[12:16], body_rate_rad_s=d[16:19], order=order, flags=v[3])
+                   quaternion=d[12:16], body_rate_rad_s=d[16:19], order=order, flags=v[3],
+                   data=d)
