@@ -10,7 +10,8 @@ z (51), Psibar (59, errata item 3), omegabar (61) and tau_ie (63).
 
 What aircraft i reads (and nothing else): its own state, its own reference (eta_id and
 derivatives up to 4th order, psi_id up to 2nd) and its neighbours' position, velocity,
-acceleration and jerk — the :class:`NeighbourStates` input. Neighbours with chi_ij >= b have
+acceleration and jerk — the neighbour arrays of :func:`stage1` (one aircraft's distributed
+form: :class:`ground.agent_control.AircraftControl`). Neighbours with chi_ij >= b have
 beta = beta' = beta'' = beta''' = 0 (Remark 4.2) and are skipped after one dot product.
 
 Accelerations and jerks depend on stage-1 results of every aircraft, so a swarm evaluation
@@ -22,7 +23,6 @@ order k depends only on inputs of order <= k, so each pass is exact for the orde
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -63,44 +63,6 @@ D_WBAR_DOT = 5  # d/dt omegabar, 3
 D_VT_B = 8  # R1(z)^T vartheta, 3
 D_VT_B_DOT = 11  # d/dt (R1(z)^T vartheta), 3
 DIAG_SIZE = 14
-
-
-@dataclass(frozen=True)
-class NeighbourStates:
-    """Everything aircraft i may know of the others: (M,3) arrays in the paper's earth frame."""
-
-    position_m: np.ndarray
-    velocity_m_s: np.ndarray
-    acceleration_m_s2: np.ndarray
-    jerk_m_s3: np.ndarray
-
-    @classmethod
-    def empty(cls) -> NeighbourStates:
-        z = np.zeros((0, 3))
-        return cls(z, z, z, z)
-
-
-@dataclass(frozen=True)
-class GainArrays:
-    """Section IV gains in the form the kernels take. chi_floor > a turns on the finite
-    guard of the flyable controller; the exact design has chi_floor = -inf."""
-
-    K: np.ndarray
-    C1: np.ndarray
-    c2: float
-    Gamma: np.ndarray
-    d: float
-    a: float
-    b: float
-    chi_floor: float = -math.inf
-
-    @classmethod
-    def from_gains(cls, gains, chi_floor: float = -math.inf) -> GainArrays:
-        return cls(
-            K=np.asarray(gains.K, dtype=float), C1=np.asarray(gains.C1, dtype=float),
-            c2=float(gains.c2), Gamma=np.asarray(gains.Gamma, dtype=float),
-            d=float(gains.d), a=float(gains.a), b=float(gains.b), chi_floor=chi_floor,
-        )
 
 
 @njit(**_JIT)
