@@ -92,6 +92,7 @@ import select
 import signal
 import socket
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -141,6 +142,8 @@ _TARGETED = {M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_PARAM_SET,
              M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST}
 STATUS_REPORT_S = 5.0
 PEER_EXPIRY_S = 30.0
+RESOLVE_RETRY_S = 1.0  # default peer host name lookups while it does not resolve
+RESOLVE_FIRST_WAIT_S = 0.5
 MAX_PEERS = 16
 MAX_STREAMS = 4096
 
@@ -240,6 +243,40 @@ class Link:
         self.due = dict.fromkeys(self.interval, 0)  # sim us (step streams) / wall us
         self.peer_list = list(self.peers)
         self.tx_errors = 0
+        self.unresolved: tuple[str, int] | None = None  # default peer name, no address yet
+        self._found: list[tuple[str, int]] = []
+
+    def resolve_in_background(self, host: str, port: int, first_wait_s: float) -> None:
+        """Look the default peer's host name up in a thread until it resolves: compose starts
+        the ground container only after its airframes are healthy, and a lookup that fails
+        can take seconds here, which the event loop must not wait for."""
+        self.unresolved = (host, port)
+        found: list[tuple[str, int]] = []
+
+        def lookup() -> None:
+            while True:
+                try:
+                    found.append((socket.gethostbyname(host), port))
+                    return
+                except OSError:
+                    time.sleep(RESOLVE_RETRY_S)
+
+        self._found = found
+        t = threading.Thread(target=lookup, name=f"resolve-{host}", daemon=True)
+        t.start()
+        t.join(first_wait_s)
+        self.install_resolved()
+
+    def install_resolved(self) -> None:
+        """Use the background lookup's address once it is there."""
+        if self.unresolved is None or not self._found:
+            return
+        addr = self._found[0]
+        log.info("%s link: %s resolved to %s:%d", self.name, self.unresolved[0], *addr)
+        self.unresolved = None
+        self.default_peer = addr
+        self.peers[addr] = math.inf
+        self.peer_list = list(self.peers)
 
     def add_peer(self, addr: tuple, now: float) -> None:
         if addr in self.peers:
@@ -341,6 +378,7 @@ class Airframe:
         self._rxd = M.MAVLink(None, self.sysid, self.compid)  # decoder; signatures: ours
         self._sub = 0
         self._next_report = 0.0
+        self._next_resolve = 0.0
         self.rt_next = math.inf
         self.last_cmd_wall = self.last_emit_wall = time.monotonic()
 
@@ -392,10 +430,15 @@ class Airframe:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         s.bind((host, port))
         s.setblocking(False)
-        if peer is not None:
-            peer = (socket.gethostbyname(peer[0]), int(peer[1]))
-        return Link(name, s, self.sysid, self.compid, peer, streams, self.period_us,
+        link = Link(name, s, self.sysid, self.compid, None, streams, self.period_us,
                     link_id, self.key)
+        if peer is not None:
+            link.resolve_in_background(peer[0], int(peer[1]), RESOLVE_FIRST_WAIT_S)
+            if link.unresolved:
+                log.warning("%s link: %s does not resolve yet; looking it up every %g s, "
+                            "answering any peer that writes meanwhile", name, peer[0],
+                            RESOLVE_RETRY_S)
+        return link
 
     def close(self) -> None:
         for link in self.links:
@@ -918,7 +961,13 @@ class Airframe:
                 self._reported_bad = bad
             for link in self.links:
                 link.expire_peers(now)
+        if now >= self._next_resolve:
+            self._next_resolve = now + RESOLVE_RETRY_S
+            for link in self.links:
+                link.install_resolved()
         nxt = min(nxt, self._next_report)
+        if any(link.unresolved for link in self.links):
+            nxt = min(nxt, self._next_resolve)
         # next wall stream
         now_us = int(now * 1e6)
         for link in self.links:

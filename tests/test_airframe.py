@@ -421,6 +421,20 @@ def test_pymavlink_mavutil_gcs_style_client_on_px4_ports(tmp_path):
     assert "stopped" in (tmp_path / "af.log").read_text()
 
 
+def test_ground_host_name_resolved_or_looked_up_in_the_background(airframe_factory):
+    """Compose starts the ground container after its airframes: a ground host name that
+    does not resolve yet must not stop the airframe, which answers whoever writes to it."""
+    named = airframe_factory("--ground-host", "localhost")
+    assert named.ready["remote"] == f"127.0.0.1:{named.client.port}"
+    a = airframe_factory("--ground-host", "no-such-host.invalid", "--realtime")
+    assert a.ready["remote"] == "-"
+    c = a.client
+    assert c.recv(0.5) == []  # no default peer: nothing is sent yet
+    c.send(c.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+    assert c.wait("HEARTBEAT", 3.0).get_srcSystem() == 1
+    assert "does not resolve yet" in a.log_text()
+
+
 def test_cli_port_scheme_and_arguments():
     from ground.cli import build_parser
     from sitl.airframe import config_from_args
