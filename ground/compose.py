@@ -1,0 +1,324 @@
+"""``quadswarm compose``: the docker-compose deployment of a scenario's swarm, for any N.
+
+    quadswarm compose --scenario paper [--out docker/compose.yaml] [--swarm NAME]
+                      [--image NAME] [--base-port B] [--realtime] [--signing-key-file F]
+
+One service per process of the distributed swarm (the same processes ``quadswarm run``
+starts on one host):
+
+``zenoh-router``
+    the official ``eclipse/zenoh`` image (tag = the installed zenoh-python's version, so the
+    wire protocol matches), ``zenohd --config`` on ``docker/zenoh-router.json5`` mounted
+    read-only; publishes 7447/tcp so agents on other hosts can connect.
+``airframe-I`` (I = 0..N-1)
+    ``quadswarm airframe --instance I`` in lockstep (``QUADSWARM_REALTIME=1`` for wall-clock
+    pacing), bound to 0.0.0.0 and sending telemetry to the ``ground`` service on 14540+I;
+    healthy when it answers a MAVLink heartbeat (``quadswarm health``); restarted on failure.
+``ground``
+    ``quadswarm ground`` with every agent, a Zenoh client of the router, its MAVLink sockets
+    on 14540..14540+N-1/udp (published, so airframes or real vehicles on other hosts can
+    reach it), outputs in the named volume ``quadswarm-out`` at ``/out``; it starts when the
+    router is up and every airframe is healthy.
+
+Operator settings read at ``docker compose up`` time are ``QUADSWARM_*`` environment
+variables, interpolated as ``${QUADSWARM_SWARM:-default}`` (the CLI reads the very same
+names, :func:`ground.cli.apply_env_defaults`); the topology (N, instance numbers, ports,
+hostnames, mounts) is fixed when the file is generated.
+
+:func:`compose_services` is the model (also used to reproduce the topology without Docker,
+e.g. in network namespaces: ``Service.local_command`` is each service's ``quadswarm`` argv);
+:func:`compose_yaml` renders it deterministically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import os
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from protocol import ports
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DOCKER_DIR = REPO_ROOT / "docker"
+ROUTER_CONFIG_FILE = DOCKER_DIR / "zenoh-router.json5"
+
+ROUTER = "zenoh-router"
+GROUND = "ground"
+ZENOH_PORT = 7447
+DEFAULT_IMAGE = "quadswarm:latest"
+OUT_VOLUME = "quadswarm-out"
+#: where things live inside the containers
+SCENARIO_MOUNT = "/scenarios"
+ROUTER_CONFIG_MOUNT = "/etc/zenoh/router.json5"
+SIGNING_KEY_MOUNT = "/run/secrets/quadswarm-signing-key"
+OUT_MOUNT = "/out"
+
+#: healthcheck timing: the first start may compile the numba kernels (~30 s on 2 cores)
+HEALTH_INTERVAL = "5s"
+HEALTH_TIMEOUT = "5s"
+HEALTH_RETRIES = 3
+HEALTH_START_PERIOD = "120s"
+HEALTH_PROBE_TIMEOUT_S = 3.0
+
+
+def zenoh_version() -> str:
+    """Version of the installed zenoh-python (the router image's tag must match it)."""
+    return importlib.metadata.version("eclipse-zenoh")
+
+
+@dataclass(frozen=True)
+class Service:
+    """One compose service.
+
+    ``command`` is what compose passes to the image's entrypoint (``entrypoint``:
+    ``quadswarm`` for our image, ``zenohd`` for the router image); ``local_command`` is the
+    ``quadswarm`` argv that runs the same service without Docker (for the router:
+    ``quadswarm router``, zenoh-python in router mode from the same config).
+    ``environment`` holds the defaults of the operator's ``QUADSWARM_*`` variables (the
+    YAML renders them as ``${NAME:-default}``). ``healthcheck`` is a ``quadswarm`` argv;
+    ``depends_on`` pairs (service, condition); ``ports`` / ``volumes`` in compose's short
+    syntax (``HOST:CONTAINER[/udp]``, ``SOURCE:TARGET[:ro]``).
+    """
+
+    name: str
+    command: tuple[str, ...]
+    environment: dict[str, str] = field(default_factory=dict)
+    image: str = DEFAULT_IMAGE
+    entrypoint: str = "quadswarm"
+    local_command: tuple[str, ...] = ()
+    hostname: str = ""
+    build: bool = True
+    ports: tuple[str, ...] = ()
+    volumes: tuple[str, ...] = ()
+    healthcheck: tuple[str, ...] = ()
+    depends_on: tuple[tuple[str, str], ...] = ()
+    restart: str = "no"
+
+
+def _scenario_arg(scenario_file: str | Path, scenario_path: str) -> tuple[str, int]:
+    """The scenario argument the services get and the number of aircraft."""
+    from ground.scenario import load_scenario
+
+    s = load_scenario(scenario_file)
+    if s.source is None:  # generated (sphere-N): every process regenerates it from the name
+        return s.name, s.n_aircraft
+    return f"{scenario_path.rstrip('/')}/{Path(s.source).name}", s.n_aircraft
+
+
+def compose_services(scenario_file: str | Path, *, swarm: str = "default",
+                     image: str = DEFAULT_IMAGE, zenoh_image: str | None = None,
+                     scenario_path: str = SCENARIO_MOUNT,
+                     scenario_dir_host: str = "../scenarios",
+                     router_config: str = ROUTER_CONFIG_MOUNT,
+                     router_config_host: str = "./zenoh-router.json5",
+                     base_port: int | None = None, realtime: bool = False,
+                     signing_key_file: str | None = None,
+                     zenoh_port: int = ZENOH_PORT) -> list[Service]:
+    """The services of the swarm of ``scenario_file`` (a name or TOML path; N = its aircraft).
+
+    ``scenario_path`` is the directory the services see the scenario file in (the compose
+    mount point; a host path to run the commands without containers); ``scenario_dir_host``
+    and ``router_config_host`` are the mount sources relative to the compose file;
+    ``router_config`` the router config's path as the router sees it. ``signing_key_file``
+    (host path) is mounted read-only and given to every quadswarm service.
+    """
+    scenario_arg, n = _scenario_arg(scenario_file, scenario_path)
+    plan = ports.PortPlan(base_port=base_port)
+    zenoh_image = zenoh_image or f"eclipse/zenoh:{zenoh_version()}"
+    bp = ("--base-port", str(base_port)) if base_port is not None else ()
+    key_env: dict[str, str]
+    key_vol: tuple[str, ...] = ()
+    if signing_key_file:
+        key_env = {"QUADSWARM_SIGNING_KEY_FILE": SIGNING_KEY_MOUNT}
+        key_vol = (f"{signing_key_file}:{SIGNING_KEY_MOUNT}:ro",)
+    else:  # unsigned unless the operator passes a key (hex/base64) at `up` time
+        key_env = {"QUADSWARM_SIGNING_KEY": ""}
+    rt = {"QUADSWARM_REALTIME": "1" if realtime else "0"}
+    scen_vol = (f"{scenario_dir_host}:{scenario_path}:ro",)
+
+    router = Service(
+        name=ROUTER, image=zenoh_image, entrypoint="zenohd", build=False, hostname=ROUTER,
+        command=("--config", router_config),
+        local_command=("router", "--config", router_config),
+        ports=(f"{zenoh_port}:{zenoh_port}/tcp",),
+        volumes=(f"{router_config_host}:{router_config}:ro",),
+        restart="unless-stopped",
+    )
+    out = [router]
+    for i in range(n):
+        name = f"airframe-{i}"
+        cmd = ("airframe", "--instance", str(i), "--scenario", scenario_arg,
+               "--ground-host", GROUND, "--bind-host", "0.0.0.0", *bp)
+        out.append(Service(
+            name=name, image=image, hostname=name, command=cmd, local_command=cmd,
+            environment={**rt, **key_env}, volumes=scen_vol + key_vol,
+            healthcheck=("health", "--port", str(plan.offboard_local(i)),
+                         "--timeout", f"{HEALTH_PROBE_TIMEOUT_S:g}"),
+            restart="on-failure",
+        ))
+    gcmd = ("ground", "--scenario", scenario_arg, "--bind", "0.0.0.0", "--out", OUT_MOUNT, *bp)
+    out.append(Service(
+        name=GROUND, image=image, hostname=GROUND, command=gcmd, local_command=gcmd,
+        environment={"QUADSWARM_SWARM": swarm, "QUADSWARM_ZENOH_MODE": "client",
+                     "QUADSWARM_ZENOH_CONNECT": f"tcp/{ROUTER}:{zenoh_port}",
+                     **rt, "QUADSWARM_DURATION": "", **key_env},
+        ports=tuple(f"{p}:{p}/udp" for p in (plan.offboard_remote(i) for i in range(n))),
+        volumes=scen_vol + key_vol + (f"{OUT_VOLUME}:{OUT_MOUNT}",),
+        depends_on=((ROUTER, "service_started"),
+                    *((f"airframe-{i}", "service_healthy") for i in range(n))),
+    ))
+    return out
+
+
+# -- YAML ---------------------------------------------------------------------------------
+
+_PLAIN = re.compile(r"[A-Za-z_/.][A-Za-z0-9_./@+-]*")
+_YAML11_WORDS = {"y", "n", "yes", "no", "on", "off", "true", "false", "null", "~"}
+
+
+def _q(s: str) -> str:
+    """A YAML scalar for ``s``: plain when unambiguous, else double-quoted (JSON syntax is a
+    subset of YAML's double-quoted style)."""
+    if _PLAIN.fullmatch(s) and s.lower() not in _YAML11_WORDS:
+        return s
+    return json.dumps(s)
+
+
+def _flow(items: tuple[str, ...] | list[str]) -> str:
+    return "[" + ", ".join(json.dumps(x) for x in items) + "]"
+
+
+def compose_yaml(services: list[Service], *, header: str = "quadswarm compose --scenario paper",
+                 build_context: str = "..", dockerfile: str = "docker/Dockerfile") -> str:
+    """The compose file of ``services``: stable order, two-space indent, no anchors.
+
+    ``header`` is the command that generated it (named in the do-not-edit comment);
+    ``build_context`` / ``dockerfile`` locate the repository relative to the compose file.
+    """
+    lines = [
+        f"# Generated by `{header}`.",
+        "# Do not edit by hand: change the generator (ground/compose.py) or its flags and",
+        "# regenerate. Operator settings are QUADSWARM_* environment variables (README,",
+        "# \"Docker compose\"), e.g. QUADSWARM_SWARM=alpha docker compose up",
+        "services:",
+    ]
+    named_volumes: list[str] = []
+    for s in services:
+        lines.append(f"  {s.name}:")
+        lines.append(f"    image: {_q(s.image)}")
+        if s.build:
+            lines += ["    build:", f"      context: {_q(build_context)}",
+                      f"      dockerfile: {_q(dockerfile)}"]
+        if s.hostname:
+            lines.append(f"    hostname: {_q(s.hostname)}")
+        lines.append(f"    command: {_flow(s.command)}")
+        if s.environment:
+            lines.append("    environment:")
+            for k, v in s.environment.items():
+                lines.append(f"      {k}: {_q('${' + k + ':-' + v + '}')}")
+        if s.ports:
+            lines.append("    ports:")
+            lines += [f"      - {json.dumps(p)}" for p in s.ports]
+        if s.volumes:
+            lines.append("    volumes:")
+            for v in s.volumes:
+                lines.append(f"      - {_q(v)}")
+                src = v.split(":", 1)[0]
+                if not src.startswith((".", "/", "~", "$")) and src not in named_volumes:
+                    named_volumes.append(src)
+        if s.healthcheck:
+            lines += ["    healthcheck:",
+                      f"      test: {_flow(['CMD', s.entrypoint, *s.healthcheck])}",
+                      f"      interval: {HEALTH_INTERVAL}",
+                      f"      timeout: {HEALTH_TIMEOUT}",
+                      f"      retries: {HEALTH_RETRIES}",
+                      f"      start_period: {HEALTH_START_PERIOD}"]
+        if s.depends_on:
+            lines.append("    depends_on:")
+            for dep, cond in s.depends_on:
+                lines += [f"      {dep}:", f"        condition: {cond}"]
+        lines.append(f"    restart: {_q(s.restart)}")
+    if named_volumes:
+        lines.append("volumes:")
+        lines += [f"  {v}: {{}}" for v in named_volumes]
+    return "\n".join(lines) + "\n"
+
+
+# -- command line -------------------------------------------------------------------------
+
+
+def add_compose_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, help="scenario name, TOML path or sphere-N")
+    p.add_argument("--out", type=Path, default=None,
+                   help="write the compose file here (default: stdout)")
+    p.add_argument("--swarm", default="default",
+                   help="default of QUADSWARM_SWARM (the Zenoh key space's swarm name)")
+    p.add_argument("--image", default=DEFAULT_IMAGE, help="image of the quadswarm services")
+    p.add_argument("--zenoh-image", default=None,
+                   help="router image (default eclipse/zenoh:<zenoh-python version>)")
+    p.add_argument("--base-port", type=int, default=None,
+                   help="one UDP port scheme for all instances (protocol.ports)")
+    p.add_argument("--realtime", action="store_true",
+                   help="default of QUADSWARM_REALTIME: wall-clock pacing, no lockstep")
+    p.add_argument("--signing-key-file", default=None, metavar="HOST_PATH",
+                   help="mount this key read-only and sign every MAVLink link")
+    p.add_argument("--scenario-dir", default=None, metavar="HOST_DIR",
+                   help="mount source of /scenarios (default: the scenario's directory, "
+                        "relative to the output file's directory, or docker/ for stdout)")
+
+
+def _header(args: argparse.Namespace) -> str:
+    parts = ["quadswarm compose", "--scenario", args.scenario]
+    for flag, value, default in (("--swarm", args.swarm, "default"),
+                                 ("--image", args.image, DEFAULT_IMAGE),
+                                 ("--zenoh-image", args.zenoh_image, None),
+                                 ("--base-port", args.base_port, None),
+                                 ("--signing-key-file", args.signing_key_file, None),
+                                 ("--scenario-dir", args.scenario_dir, None)):
+        if value != default:
+            parts += [flag, str(value)]
+    if args.realtime:
+        parts.append("--realtime")
+    return " ".join(parts)
+
+
+def main_compose(args: argparse.Namespace) -> int:
+    from ground.scenario import load_scenario
+
+    base = (args.out.resolve().parent if args.out is not None else DOCKER_DIR)
+    scen_dir = args.scenario_dir
+    if scen_dir is None:
+        s = load_scenario(args.scenario)
+        src_dir = Path(s.source).resolve().parent if s.source else REPO_ROOT / "scenarios"
+        scen_dir = os.path.relpath(src_dir, base)
+        if not scen_dir.startswith("."):
+            scen_dir = "./" + scen_dir
+    context = os.path.relpath(REPO_ROOT, base)
+    services = compose_services(args.scenario, swarm=args.swarm, image=args.image,
+                                zenoh_image=args.zenoh_image, scenario_dir_host=scen_dir,
+                                router_config_host=_rel(ROUTER_CONFIG_FILE, base),
+                                base_port=args.base_port, realtime=args.realtime,
+                                signing_key_file=args.signing_key_file)
+    text = compose_yaml(services, header=_header(args), build_context=context,
+                        dockerfile=os.path.relpath(DOCKER_DIR / "Dockerfile", REPO_ROOT))
+    if args.out is None:
+        sys.stdout.write(text)
+    else:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
+        print(f"wrote {args.out} ({len(services) - 2} airframes)", file=sys.stderr)
+    return 0
+
+
+def _rel(path: Path, base: Path) -> str:
+    r = os.path.relpath(path, base)
+    return r if r.startswith(".") else "./" + r
+
+
+__all__ = ["Service", "compose_services", "compose_yaml", "zenoh_version", "main_compose",
+           "add_compose_arguments"]
