@@ -9,15 +9,112 @@
     quadswarm airframe --instance I --scenario FILE [--gcs] [--realtime] [--quiet]
     quadswarm ground --scenario FILE [--aircraft I [J ...]] [--realtime]
     quadswarm run --scenario paper --out DIR [--realtime] [--duration S]
+    quadswarm router --config docker/zenoh-router.json5 [--listen EP]
+    quadswarm health --port 14580 [--host H] [--timeout S]
+    quadswarm compose --scenario paper [--out docker/compose.yaml]
     quadswarm bench airframe
+
+Environment: for the airframe, ground, run, router and health commands every option
+--foo-bar takes its default from $QUADSWARM_FOO_BAR when that is set and not empty
+(switches: 1/true/yes/on or 0/false/no/off; lists: comma-separated); the command line wins.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import sys
 from pathlib import Path
+
+ENV_PREFIX = "QUADSWARM_"
+_TRUE = {"1", "true", "yes", "on"}
+_FALSE = {"0", "false", "no", "off"}
+
+
+def env_var(action: argparse.Action) -> str | None:
+    """The environment variable of an option: ``--foo-bar`` -> ``QUADSWARM_FOO_BAR``."""
+    longs = [o for o in action.option_strings if o.startswith("--")]
+    if not longs or isinstance(action, argparse._HelpAction | argparse._VersionAction):
+        return None
+    return ENV_PREFIX + longs[0][2:].upper().replace("-", "_")
+
+
+class _FromEnv:
+    """Placeholder for a value still to be converted from the environment (only when the
+    command line does not replace it, so a bad variable never hides a good flag)."""
+
+    def __init__(self, name: str, raw: str) -> None:
+        self.name, self.raw = name, raw
+
+
+class QuadswarmParser(argparse.ArgumentParser):
+    """An ArgumentParser whose options can default from ``QUADSWARM_*`` variables
+    (``env_defaults = True``; read at parse time, only for the subcommand being run)."""
+
+    env_defaults = False
+
+    def parse_known_args(self, args=None, namespace=None):
+        if not self.env_defaults:
+            return super().parse_known_args(args, namespace)
+        ns = argparse.Namespace() if namespace is None else namespace
+        pending: list[tuple[argparse.Action, _FromEnv]] = []
+        required: list[argparse.Action] = []
+        for a in self._actions:
+            name = env_var(a)
+            raw = os.environ.get(name, "") if name else ""
+            if not raw.strip():  # unset or empty (compose's ${NAME:-}) = not given
+                continue
+            if isinstance(a, argparse._AppendAction):
+                # flags add to the environment's list, like a list default
+                setattr(ns, a.dest, self._env_items(a, name, raw))
+            elif isinstance(a, argparse._StoreAction | argparse._StoreConstAction):
+                placeholder = _FromEnv(name, raw.strip())
+                setattr(ns, a.dest, placeholder)
+                pending.append((a, placeholder))
+            else:
+                continue
+            if a.required:
+                a.required = False
+                required.append(a)
+        try:
+            ns, extras = super().parse_known_args(args, ns)
+        finally:
+            for a in required:
+                a.required = True
+        for a, placeholder in pending:
+            if getattr(ns, a.dest, None) is placeholder:
+                setattr(ns, a.dest, self._env_value(a, placeholder.name, placeholder.raw))
+        return ns, extras
+
+    def _env_error(self, a: argparse.Action, name: str, raw: str, why: str):
+        self.error(f"argument {'/'.join(a.option_strings)}: invalid value {raw!r} "
+                   f"from environment variable {name}: {why}")
+
+    def _env_convert(self, a: argparse.Action, name: str, raw: str):
+        try:
+            value = self._get_value(a, raw)
+            self._check_value(a, value)
+        except (argparse.ArgumentError, TypeError, ValueError) as exc:
+            self._env_error(a, name, raw, getattr(exc, "message", str(exc)))
+        return value
+
+    def _env_items(self, a: argparse.Action, name: str, raw: str) -> list:
+        return [self._env_convert(a, name, x) for x in re.split(r"[,\s]+", raw) if x]
+
+    def _env_value(self, a: argparse.Action, name: str, raw: str):
+        if isinstance(a, argparse._StoreConstAction):  # store_true / store_false / const
+            word = raw.lower()
+            if word in _TRUE:
+                return a.const
+            if word in _FALSE:
+                return a.default
+            self._env_error(a, name, raw, f"expected one of {sorted(_TRUE | _FALSE)}")
+        if a.nargs in (argparse.ONE_OR_MORE, argparse.ZERO_OR_MORE) or isinstance(a.nargs, int):
+            return self._env_items(a, name, raw)
+        return self._env_convert(a, name, raw)
+
 
 
 def _add_sim(sub: argparse._SubParsersAction) -> None:
@@ -170,8 +267,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="quadswarm", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = QuadswarmParser(prog="quadswarm", description=__doc__,
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_sim(sub)
     for name, helptext in (("sweep", "random initial attitudes and positions, one run per seed"),
@@ -213,7 +310,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="stop everything after S wall seconds")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from ground.router import add_router_arguments
+
+    p = sub.add_parser("router", help="a Zenoh router (zenoh-python) from a JSON5 config")
+    add_router_arguments(p)
+    from sitl.health import add_health_arguments
+
+    p = sub.add_parser("health", help="exit 0 if the airframe on a port answers a heartbeat")
+    add_health_arguments(p)
+    from ground.compose import add_compose_arguments
+
+    p = sub.add_parser("compose", help="write the docker-compose file of a scenario's swarm")
+    add_compose_arguments(p)
+    for name in ENV_COMMANDS:
+        sub.choices[name].env_defaults = True
     return parser
+
+
+#: subcommands whose options default from QUADSWARM_* variables (the deployed processes)
+ENV_COMMANDS = ("airframe", "ground", "run", "router", "health")
 
 
 def _cmd_airframe(args: argparse.Namespace) -> int:
@@ -234,7 +349,42 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return main_run(args)
 
 
+def _cmd_router(args: argparse.Namespace) -> int:
+    from ground.router import main_router
+
+    return main_router(args)
+
+
+def _cmd_health(args: argparse.Namespace) -> int:
+    from sitl.health import main_health
+
+    return main_health(args)
+
+
+def _cmd_compose(args: argparse.Namespace) -> int:
+    from ground.compose import main_compose
+
+    return main_compose(args)
+
+
+def _health_parser() -> QuadswarmParser:
+    """``quadswarm health`` alone: the healthcheck runs every few seconds in every airframe
+    container, so it skips the imports (numba, zenoh) of the full parser."""
+    from sitl.health import add_health_arguments
+
+    p = QuadswarmParser(prog="quadswarm health",
+                        description="exit 0 if the airframe on a port answers a heartbeat")
+    add_health_arguments(p)
+    p.env_defaults = True
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["health"]:
+        from sitl.health import main_health
+
+        return main_health(_health_parser().parse_args(argv[1:]))
     args = build_parser().parse_args(argv)
     from ground.scenario import ScenarioError
 
@@ -242,7 +392,8 @@ def main(argv: list[str] | None = None) -> int:
         handler = {"sim": _cmd_sim, "plot": _cmd_plot, "bench": _cmd_bench,
                    "sweep": _cmd_sweep, "degrade": _cmd_degrade,
                    "airframe": _cmd_airframe, "ground": _cmd_ground,
-                   "run": _cmd_run}[args.command]
+                   "run": _cmd_run, "router": _cmd_router, "health": _cmd_health,
+                   "compose": _cmd_compose}[args.command]
         return handler(args)
     except ScenarioError as exc:
         print(f"quadswarm: scenario error: {exc}", file=sys.stderr)

@@ -58,8 +58,9 @@ ROUTER_CONFIG_MOUNT = "/etc/zenoh/router.json5"
 SIGNING_KEY_MOUNT = "/run/secrets/quadswarm-signing-key"
 OUT_MOUNT = "/out"
 
-#: healthcheck timing: the first start may compile the numba kernels (~30 s on 2 cores)
-HEALTH_INTERVAL = "5s"
+#: healthcheck timing: the first start may compile the numba kernels (~30 s on 2 cores); a
+#: probe costs ~0.3 s of CPU, so every 10 s keeps six probes under 2 % of two cores
+HEALTH_INTERVAL = "10s"
 HEALTH_TIMEOUT = "5s"
 HEALTH_RETRIES = 3
 HEALTH_START_PERIOD = "120s"
