@@ -59,7 +59,8 @@ SIGNING_KEY_MOUNT = "/run/secrets/quadswarm-signing-key"
 OUT_MOUNT = "/out"
 
 #: healthcheck timing: the first start may compile the numba kernels (~30 s on 2 cores); a
-#: probe costs ~0.3 s of CPU, so every 10 s keeps six probes under 2 % of two cores
+#: probe costs ~0.2 s of CPU (interpreter start), so six probes every 10 s take ~7 % of two
+#: cores (compose v1 has no faster start-up interval)
 HEALTH_INTERVAL = "10s"
 HEALTH_TIMEOUT = "5s"
 HEALTH_RETRIES = 3
