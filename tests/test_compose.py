@@ -140,7 +140,7 @@ def _yaml_to_json(text: str, exe: str) -> dict:
     """Parse YAML without a yaml dependency of our own: docker-compose v1 is a Python
     program with PyYAML, so its interpreter parses what it printed."""
     try:
-        import yaml  # noqa: PLC0415
+        import yaml
 
         return yaml.safe_load(text)
     except ImportError:
@@ -385,9 +385,8 @@ def test_router_routes_between_clients_and_stops_on_sigterm() -> None:
         end = time.monotonic() + 10
         while got is None and time.monotonic() < end:  # until the subscription propagated
             pub_s.put("quadswarm/test/router", b"hello")
-            got = sub.recv_timeout(0.2) if hasattr(sub, "recv_timeout") else sub.try_recv()
-            if got is None:
-                time.sleep(0.05)
+            time.sleep(0.05)
+            got = sub.try_recv()
         assert got is not None and bytes(got.payload.to_bytes()) == b"hello"
     finally:
         for s in sessions:
