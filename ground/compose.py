@@ -120,14 +120,15 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
                      router_config_host: str = "./zenoh-router.json5",
                      base_port: int | None = None, realtime: bool = False,
                      signing_key_file: str | None = None,
-                     zenoh_port: int = ZENOH_PORT) -> list[Service]:
+                     zenoh_port: int = ZENOH_PORT, out_path: str = OUT_MOUNT) -> list[Service]:
     """The services of the swarm of ``scenario_file`` (a name or TOML path; N = its aircraft).
 
     ``scenario_path`` is the directory the services see the scenario file in (the compose
     mount point; a host path to run the commands without containers); ``scenario_dir_host``
     and ``router_config_host`` are the mount sources relative to the compose file;
     ``router_config`` the router config's path as the router sees it. ``signing_key_file``
-    (host path) is mounted read-only and given to every quadswarm service.
+    (host path) is mounted read-only and given to every quadswarm service. ``out_path`` is
+    the ground service's output directory (the output volume's mount point).
     """
     scenario_arg, n = _scenario_arg(scenario_file, scenario_path)
     plan = ports.PortPlan(base_port=base_port)
@@ -163,14 +164,14 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
                          "--timeout", f"{HEALTH_PROBE_TIMEOUT_S:g}"),
             restart="on-failure",
         ))
-    gcmd = ("ground", "--scenario", scenario_arg, "--bind", "0.0.0.0", "--out", OUT_MOUNT, *bp)
+    gcmd = ("ground", "--scenario", scenario_arg, "--bind", "0.0.0.0", "--out", out_path, *bp)
     out.append(Service(
         name=GROUND, image=image, hostname=GROUND, command=gcmd, local_command=gcmd,
         environment={"QUADSWARM_SWARM": swarm, "QUADSWARM_ZENOH_MODE": "client",
                      "QUADSWARM_ZENOH_CONNECT": f"tcp/{ROUTER}:{zenoh_port}",
                      **rt, "QUADSWARM_DURATION": "", **key_env},
         ports=tuple(f"{p}:{p}/udp" for p in (plan.offboard_remote(i) for i in range(n))),
-        volumes=scen_vol + key_vol + (f"{OUT_VOLUME}:{OUT_MOUNT}",),
+        volumes=scen_vol + key_vol + (f"{OUT_VOLUME}:{out_path}",),
         depends_on=((ROUTER, "service_started"),
                     *((f"airframe-{i}", "service_healthy") for i in range(n))),
     ))
@@ -222,6 +223,8 @@ def compose_yaml(services: list[Service], *, header: str = "quadswarm compose --
         if s.environment:
             lines.append("    environment:")
             for k, v in s.environment.items():
+                if "$" in v or "}" in v:  # would end or nest the interpolation
+                    raise ValueError(f"{s.name}: {k}={v!r}: '$' and '}}' are not allowed")
                 lines.append(f"      {k}: {_q('${' + k + ':-' + v + '}')}")
         if s.ports:
             lines.append("    ports:")

@@ -112,6 +112,10 @@ def test_generator_options_base_port_key_realtime_paths() -> None:
     assert g.ports == ("30000:30000/udp", "30001:30001/udp", "30002:30002/udp")
     assert g.environment["QUADSWARM_SWARM"] == "alpha"
     assert s["zenoh-router"].local_command == ("router", "--config", "/srv/router.json5")
+    assert _by_name(compose_services("sphere-3", out_path="/tmp/o"))["ground"].command[-2:] == (
+        "--out", "/tmp/o")
+    with pytest.raises(ValueError, match="QUADSWARM_SWARM"):
+        compose_yaml(compose_services("sphere-3", swarm="a${x}"))
     # a scenario file: its path under scenario_path
     p = _by_name(compose_services(REPO_ROOT / "scenarios" / "gentle.toml",
                                   scenario_path="/data/"))
