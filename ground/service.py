@@ -58,6 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from ground.agent_control import AircraftControl
+from ground.batch_control import BatchControl
 from ground.controller import D_ATT_ERR, S1_GUARD
 from ground.log import log_columns
 from ground.zenoh_bus import SwarmBus, ZenohOptions, add_zenoh_arguments
@@ -67,6 +68,7 @@ from protocol.mavlink import M
 from protocol.zenoh_schema import StateSample, encode_state
 
 log = logging.getLogger("quadswarm.ground")
+
 
 HEARTBEAT_S = 1.0
 FIVE_DEG = math.radians(5.0)
@@ -269,7 +271,11 @@ class GroundService:
                        for i in self.instances]
         self.by_id = {a.aircraft_id: a for a in self.agents}
         self.by_fd = {a.link.fileno(): a for a in self.agents}
-        self.samples: dict[int, dict[int, StateSample]] = {}  # seq -> aircraft id -> sample
+        # lockstep: step -> (samples' payload floats (N, 19) by aircraft id - 1, orders (N,))
+        self.tables: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.batch: BatchControl | None = None
+        self.lock_round = 0  # of this process's agents: 0 waiting for telemetry, 1..3 rounds
+        self.lock_step = -1
         self.latest: dict[int, tuple[StateSample, float]] = {}  # real time: newest per id
         self.dropped: set[int] = set()
         self.departures: list[dict] = []
@@ -283,6 +289,7 @@ class GroundService:
         self.sep_seen = (math.inf, -1, -1, 0.0)  # closest neighbour any agent here saw
         self._ref_t = math.nan
         self._nbs_cache: dict = {}
+        self._use_cache: dict = {}
         self.offsets = np.asarray(scenario.reference.offsets_m, dtype=float)
         self.progress = Progress(self.duration, f"ground {scenario.name}", progress)
         self._last_hb = 0.0
@@ -393,6 +400,9 @@ class GroundService:
             self._poll(0.05)
         for a in self.agents:
             a.build_controller()
+        self.batch = BatchControl([a.control for a in self.agents], len(self.all_ids))
+        self._local_offsets = self.offsets[[a.instance for a in self.agents]]
+        for a in self.agents:
             # The agent needs ODOMETRY only; the other streams stay on for other links (GCS).
             for msg_id in QUIET_STREAMS:
                 a.link.send(M.MAVLink_command_long_message(
@@ -426,19 +436,18 @@ class GroundService:
     def _loop(self) -> None:
         while not self._stopping and not all(a.done for a in self.agents):
             # Samples from other processes arrive in Zenoh's FIFO without waking select:
-            # poll briefly while an agent waits for them.
-            waiting = not self.realtime and any(
-                a.round in (1, 2, 3) and not a.done for a in self.agents)
-            self._poll(0.0002 if waiting else 0.05)
+            # poll briefly while the agents wait for them.
+            self._poll(0.0002 if self.lock_round else 0.05)
             if not self.realtime:
-                progress = True
-                while progress:
-                    before = [a.round for a in self.agents]
-                    for a in self.agents:
-                        self._advance_lockstep(a)
-                    for smp in self.bus.drain():
+                # A round's own samples come back through the session at once: go on with
+                # them before waiting on the sockets again.
+                while True:
+                    self._advance_lockstep()
+                    got = self.bus.drain()
+                    if not got:
+                        break
+                    for smp in got:
                         self._on_sample(smp)
-                    progress = before != [a.round for a in self.agents]
             self._status()
 
     def _status(self) -> None:
@@ -485,10 +494,18 @@ class GroundService:
         if self.realtime:
             self.latest[s.aircraft_id] = (s, time.monotonic())
             return
-        slot = self.samples.setdefault(s.sequence, {})
-        old = slot.get(s.aircraft_id)
-        if old is None or s.order > old.order:
-            slot[s.aircraft_id] = s
+        k = s.aircraft_id - 1
+        if not 0 <= k < len(self.all_ids) or s.sequence < self.lock_step:
+            return  # not of this swarm, or of a step every agent here is done with
+        tab = self.tables.get(s.sequence)
+        if tab is None:
+            tab = self.tables[s.sequence] = (np.zeros((len(self.all_ids), 19)),
+                                             np.zeros(len(self.all_ids), dtype=np.int64))
+        T, have = tab
+        if s.order > have[k]:
+            T[k] = s.data
+            T[k, 3 * s.order + 3:12] = 0.0  # derivatives not sent: never read (Remark 4.2)
+            have[k] = s.order
 
     def _reference(self, agent: Agent) -> tuple[np.ndarray, np.ndarray]:
         """The agent's own reference (eta_id and 4 derivatives, psi_id and 2) at its time."""
@@ -513,61 +530,90 @@ class GroundService:
             self._nbs_cache[key] = nbs
         return nbs
 
-    def _advance_lockstep(self, agent: Agent) -> None:
-        if agent.state is None or agent.round in (0, 4) or agent.done:
-            return
-        slot = self.samples.get(agent.step)
-        if slot is None:
-            return
+    def _lockstep_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Own states (n, 13), references (n, 5, 3) and the neighbour mask (n, N) of this
+        process's agents at the current step."""
+        X = np.array([a.state for a in self.agents])
+        t = self.agents[0].time_s
+        if self._ref_t != t:
+            ref = self.model.reference
+            self._ref_t = t
+            self._ref_c = ref.centre.derivatives(t)
+            self._ref_y = ref.yaw.derivatives(t)
+        eta = np.repeat(self._ref_c[None], len(self.agents), axis=0)
+        eta[:, 0] += self._local_offsets
+        key = frozenset(self.dropped)
+        got = self._use_cache.get(key)
+        if got is None:
+            use = np.array([[j != a.aircraft_id and j not in self.dropped for j in self.all_ids]
+                            for a in self.agents])
+            ids = np.array(self.all_ids)
+            got = self._use_cache[key] = (use, [ids[u].tolist() for u in use])
+        self._nb_ids = got[1]
+        return X, eta, got[0]
+
+    def _advance_lockstep(self) -> None:
+        """Take this process's agents through the rounds of their step (module docstring)
+        as far as the samples that arrived allow; one batched pass per round
+        (:mod:`ground.batch_control`)."""
+        agents = self.agents
         while True:
-            if agent.round == 1:
-                nbs = self._neighbours(agent)
-                if not all(j in slot for j in nbs):
+            if self.lock_round == 0:
+                k = agents[0].step
+                if any(a.round != 1 or a.step != k or a.done for a in agents):
+                    return  # waiting for telemetry of the same step from every airframe
+                self.lock_step = k
+                self.lock_round = 1
+                self._X, self._eta, self._use = self._lockstep_arrays()
+                self._need = self._use.any(axis=0)
+            tab = self.tables.get(self.lock_step)
+            if tab is None:
+                return
+            T, have = tab
+            bc = self.batch
+            if self.lock_round == 1:
+                if not (have[self._need] >= 1).all():
                     return
-                D = _data(slot, nbs)
-                X = agent.state
-                agent.eta_d, agent.psi_d = self._reference(agent)
-                P = D[:, 0:3]
-                V = D[:, 3:6]
-                agent.nb_positions = P
-                agent.nb_ids_used = nbs
-                agent.acc = agent.control.pass_acceleration(
-                    X[0:3], X[3:6], X[6:10], X[10:13], P, V, agent.eta_d, agent.psi_d)
-                chi = agent.control.chi
-                b = agent.control.b
-                agent.active = [j for j, c in zip(nbs, chi, strict=True) if c < b]
+                acc = bc.pass_acceleration(self._X, T, self._use, self._eta, self._ref_y)
+                chi = bc.chi
+                b = bc.b
+                self._active = self._use & (chi < b)
+                self._need = self._active.any(axis=0)
                 # Publish the derivative rounds when some neighbour may need them: chi is
                 # symmetric, but its two evaluations can differ in the last bits.
-                agent.publish_rounds = bool(np.any(chi < b + 1e-9 * (abs(b) + 1.0)))
-                agent.round = 2
-                if agent.publish_rounds:
-                    self.bus.publish(_sample_from(agent, 2), agent.aircraft_id)
-            elif agent.round == 2:
-                if not all(j in slot and slot[j].order >= 2 for j in agent.active):
+                self._publish = (self._use & (chi < b + 1e-9 * (abs(b) + 1.0))).any(axis=1)
+                for i, a in enumerate(agents):
+                    a.acc = acc[i]
+                    a.round = 2
+                    if self._publish[i]:
+                        self.bus.publish(_sample_from(a, 2), a.aircraft_id)
+                self.lock_round = 2
+            elif self.lock_round == 2:
+                if not (have[self._need] >= 2).all():
                     return
-                D = _data(slot, agent.active)
-                X = agent.state
-                P, V, A = D[:, 0:3], D[:, 3:6], D[:, 6:9]
-                agent.jerk = agent.control.pass_jerk(X[0:3], X[3:6], X[6:10], X[10:13],
-                                                     agent.acc, P, V, A, agent.eta_d,
-                                                     agent.psi_d)
-                agent.round = 3
-                if agent.publish_rounds:
-                    self.bus.publish(_sample_from(agent, 3), agent.aircraft_id)
-            elif agent.round == 3:
-                if not all(j in slot and slot[j].order >= 3 for j in agent.active):
-                    return
-                D = _data(slot, agent.active)
-                self._command(agent, (D[:, 0:3], D[:, 3:6], D[:, 6:9], D[:, 9:12]))
-                return
+                jerk = bc.pass_jerk(self._X, T, self._use, self._eta, self._ref_y)
+                for i, a in enumerate(agents):
+                    a.jerk = jerk[i]
+                    a.round = 3
+                    if self._publish[i]:
+                        self.bus.publish(_sample_from(a, 3), a.aircraft_id)
+                self.lock_round = 3
             else:
+                if not (have[self._need] >= 3).all():
+                    return
+                rotors, sat = bc.command(self._X, T, self._use, self._eta, self._ref_y)
+                for i, a in enumerate(agents):
+                    self._send_command(a, rotors[i].copy(), int(sat[i]))
+                for i, a in enumerate(agents):
+                    a.nb_positions = T[self._use[i], 0:3]
+                    a.nb_ids_used = self._nb_ids[i]
+                    self._record(a, a.last_sat, bc.s1[i], bc.diag[i])
+                self.lock_round = 0
+                for k in [k for k in self.tables if k <= self.lock_step]:
+                    del self.tables[k]
                 return
 
-    def _command(self, agent: Agent, nb: tuple) -> None:
-        X = agent.state
-        P, V, A, Jk = nb
-        rotors, sat = agent.control.command(X[0:3], X[3:6], X[6:10], X[10:13], agent.acc,
-                                            agent.jerk, P, V, A, Jk, agent.eta_d, agent.psi_d)
+    def _send_command(self, agent: Agent, rotors: np.ndarray, sat: int) -> None:
         if not np.all(np.isfinite(rotors)):
             rotors = np.zeros(4)  # never command NaN; the airframe would drop it anyway
         agent.last_rotors = rotors
@@ -577,10 +623,8 @@ class GroundService:
         agent.link.stats.commands_tx += 1
         agent.round = 4
         self.latency_us.append((time.perf_counter() - agent.t_rx) * 1e6)
-        self._record(agent, sat)
         if agent.time_s >= self.duration - 1e-9:
             agent.done = True
-        self._prune()
 
     def _command_realtime(self, agent: Agent) -> None:
         now = time.monotonic()
@@ -616,21 +660,18 @@ class GroundService:
                                         agent.psi_d)
         agent.jerk = c.pass_jerk(X[0:3], X[3:6], X[6:10], X[10:13], agent.acc, P, V, A,
                                  agent.eta_d, agent.psi_d)
-        self._command(agent, (P, V, A, Jk))
+        rotors, sat = c.command(X[0:3], X[3:6], X[6:10], X[10:13], agent.acc, agent.jerk, P,
+                                V, A, Jk, agent.eta_d, agent.psi_d)
+        self._send_command(agent, rotors, sat)
+        self._record(agent, sat, c.s1, c.diag)
         self.bus.publish(_sample_from(agent, 3), agent.aircraft_id)
         agent.round = 0
 
-    def _prune(self) -> None:
-        low = min(a.step for a in self.agents) - 2
-        for k in [k for k in self.samples if k < low]:
-            del self.samples[k]
-
     # -- records ------------------------------------------------------------------------
-    def _record(self, agent: Agent, sat: int) -> None:
-        c = agent.control
+    def _record(self, agent: Agent, sat: int, s1: np.ndarray, diag: np.ndarray) -> None:
         X = agent.state
         self.stats.add(agent.instance, agent.time_s, X, agent.last_rotors, sat,
-                       c.s1[S1_GUARD], c.diag[D_ATT_ERR])
+                       s1[S1_GUARD], diag[D_ATT_ERR])
         P = agent.nb_positions
         if len(P):
             d2 = ((P - X[0:3]) ** 2).sum(axis=1)
@@ -641,8 +682,7 @@ class GroundService:
         if not self.logging or agent.step % self.out_every:
             return
         slot = self.pending_rows.setdefault(agent.step, {})
-        slot[agent.instance] = (X.copy(), c.s1.copy(), c.diag.copy(), agent.last_rotors.copy(),
-                                sat)
+        slot[agent.instance] = (X.copy(), s1.copy(), diag.copy(), agent.last_rotors.copy(), sat)
         if len(slot) == len(self.all_ids):
             self._emit_row(agent.time_s, slot)
             del self.pending_rows[agent.step]
@@ -745,13 +785,6 @@ def _stack(samples: list, name: str) -> np.ndarray:
     if not samples:
         return np.zeros((0, 3))
     return np.array([getattr(s, name) for s in samples], dtype=float)
-
-
-def _data(slot: dict, ids: list[int]) -> np.ndarray:
-    """(len(ids), 19) payload floats of the given aircraft's samples, in ``ids`` order."""
-    if not ids:
-        return np.zeros((0, 19))
-    return np.array([slot[j].data for j in ids])
 
 
 def _extrapolate(s: StateSample, t: float) -> StateSample:

@@ -98,3 +98,65 @@ def _state_from_row(s, row):
     for i in range(s.n_aircraft):
         X[i] = [row[cols[f"a{i + 1}_{n}"]] for n in names]
     return X
+
+
+def _batched(agents, local, X, eta_d, psi_d, dropped=()):
+    """The batch passes of the agents ``local`` with every aircraft's sample in a table."""
+    from ground.batch_control import BatchControl
+
+    n = len(agents)
+    bc = BatchControl([agents[i] for i in local], n)
+    use = np.array([[j != i and j not in dropped for j in range(n)] for i in local])
+    table = np.zeros((n, 19))
+    table[:, 0:6] = X[:, 0:6]
+    table[:, 12:19] = X[:, 6:13]
+    Xl = np.ascontiguousarray(X[local])
+    acc = bc.pass_acceleration(Xl, table, use, eta_d[local], psi_d[0]).copy()
+    chi = bc.chi.copy()
+    # every aircraft's acceleration, as the order-2 samples would bring it
+    full = BatchControl(agents, n)
+    use_all = np.array([[j != i and j not in dropped for j in range(n)] for i in range(n)])
+    table[:, 6:9] = full.pass_acceleration(X, table, use_all, eta_d, psi_d[0])
+    bc.pass_jerk(Xl, table, use, eta_d[local], psi_d[0])
+    table[:, 9:12] = full.pass_jerk(X, table, use_all, eta_d, psi_d[0])
+    rot, sat = bc.command(Xl, table, use, eta_d[local], psi_d[0])
+    return acc, chi, rot.copy(), sat.copy()
+
+
+@pytest.mark.parametrize("controller,t_state", [("flyable", 0.0), ("flyable", 20.0),
+                                                ("exact", 0.0)])
+def test_batched_passes_equal_the_per_agent_passes(controller, t_state):
+    """One compiled call per pass for the agents of a process: the same bits as each
+    agent's own passes (and so as the centralised controller)."""
+    s = load_scenario("paper")
+    model = SwarmModel(s, ideal=controller == "exact")
+    X = model.initial_states()
+    if t_state > 0:
+        X = _state_from_row(s, run_fixed_step(s, duration_s=t_state, progress=False).rows[-1])
+    eta_d, psi_d = model.references(t_state)
+    rot, sat = _distributed(_agents(s, controller), X, eta_d, psi_d)
+    local = [1, 3, 4]
+    acc, chi, brot, bsat = _batched(_agents(s, controller), local, X, eta_d, psi_d)
+    np.testing.assert_array_equal(brot, rot[local])
+    np.testing.assert_array_equal(bsat, sat[local])
+    ag = _agents(s, controller)[4]
+    nb = [j for j in range(6) if j != 4]
+    a4 = ag.pass_acceleration(X[4, 0:3], X[4, 3:6], X[4, 6:10], X[4, 10:13], X[nb, 0:3],
+                              X[nb, 3:6], eta_d[4], psi_d[4])
+    np.testing.assert_array_equal(acc[2], a4)
+    np.testing.assert_array_equal(chi[2, nb], ag.chi)
+    assert chi[2, 4] == np.inf  # itself: not a neighbour
+
+
+def test_batched_passes_leave_dropped_neighbours_out():
+    s = load_scenario("paper")
+    model = SwarmModel(s)
+    X = model.initial_states()
+    eta_d, psi_d = model.references(0.0)
+    acc, chi, rot, _ = _batched(_agents(s, "flyable"), [0, 5], X, eta_d, psi_d, dropped=(2,))
+    ag = _agents(s, "flyable")[5]
+    nb = [0, 1, 3, 4]
+    ag.pass_acceleration(X[5, 0:3], X[5, 3:6], X[5, 6:10], X[5, 10:13], X[nb, 0:3],
+                         X[nb, 3:6], eta_d[5], psi_d[5])
+    np.testing.assert_array_equal(chi[1, nb], ag.chi)
+    assert np.isinf(chi[:, 2]).all()
