@@ -196,8 +196,6 @@ class Agent:
         self.last_command = None
         self.last_rotors = np.zeros(4)
         self.last_sat = 0
-        self.nb_positions = np.zeros((0, 3))
-        self.nb_ids_used: list[int] = []
         self.done = False
         self.crashed = False
         self.failsafe = False
@@ -402,6 +400,7 @@ class GroundService:
             a.build_controller()
         self.batch = BatchControl([a.control for a in self.agents], len(self.all_ids))
         self._local_offsets = self.offsets[[a.instance for a in self.agents]]
+        self._ids = np.array(self.all_ids, dtype=np.int64)
         for a in self.agents:
             # The agent needs ODOMETRY only; the other streams stay on for other links (GCS).
             for msg_id in QUIET_STREAMS:
@@ -543,14 +542,12 @@ class GroundService:
         eta = np.repeat(self._ref_c[None], len(self.agents), axis=0)
         eta[:, 0] += self._local_offsets
         key = frozenset(self.dropped)
-        got = self._use_cache.get(key)
-        if got is None:
-            use = np.array([[j != a.aircraft_id and j not in self.dropped for j in self.all_ids]
-                            for a in self.agents])
-            ids = np.array(self.all_ids)
-            got = self._use_cache[key] = (use, [ids[u].tolist() for u in use])
-        self._nb_ids = got[1]
-        return X, eta, got[0]
+        use = self._use_cache.get(key)
+        if use is None:
+            use = self._use_cache[key] = np.array(
+                [[j != a.aircraft_id and j not in self.dropped for j in self.all_ids]
+                 for a in self.agents])
+        return X, eta, use
 
     def _advance_lockstep(self) -> None:
         """Take this process's agents through the rounds of their step (module docstring)
@@ -604,10 +601,8 @@ class GroundService:
                 rotors, sat = bc.command(self._X, T, self._use, self._eta, self._ref_y)
                 for i, a in enumerate(agents):
                     self._send_command(a, rotors[i].copy(), int(sat[i]))
-                for i, a in enumerate(agents):
-                    a.nb_positions = T[self._use[i], 0:3]
-                    a.nb_ids_used = self._nb_ids[i]
-                    self._record(a, a.last_sat, bc.s1[i], bc.diag[i])
+                self._record(agents, self._X, np.array([a.last_rotors for a in agents]), sat,
+                             bc.s1, bc.diag, T[:, 0:3], self._use, self._ids)
                 self.lock_round = 0
                 for k in [k for k in self.tables if k <= self.lock_step]:
                     del self.tables[k]
@@ -650,8 +645,6 @@ class GroundService:
         X = agent.state
         agent.eta_d, agent.psi_d = self._reference(agent)
         P = _stack(samples, "position_m")
-        agent.nb_positions = P
-        agent.nb_ids_used = ids
         V = _stack(samples, "velocity_m_s")
         A = _stack(samples, "acceleration_m_s2")
         Jk = _stack(samples, "jerk_m_s3")
@@ -663,29 +656,39 @@ class GroundService:
         rotors, sat = c.command(X[0:3], X[3:6], X[6:10], X[10:13], agent.acc, agent.jerk, P,
                                 V, A, Jk, agent.eta_d, agent.psi_d)
         self._send_command(agent, rotors, sat)
-        self._record(agent, sat, c.s1, c.diag)
+        self._record([agent], X[None, :], agent.last_rotors[None, :], np.array([sat]),
+                     c.s1[None, :], c.diag[None, :], P, np.ones((1, len(P)), dtype=bool),
+                     np.array(ids, dtype=np.int64))
         self.bus.publish(_sample_from(agent, 3), agent.aircraft_id)
         agent.round = 0
 
     # -- records ------------------------------------------------------------------------
-    def _record(self, agent: Agent, sat: int, s1: np.ndarray, diag: np.ndarray) -> None:
-        X = agent.state
-        self.stats.add(agent.instance, agent.time_s, X, agent.last_rotors, sat,
-                       s1[S1_GUARD], diag[D_ATT_ERR])
-        P = agent.nb_positions
-        if len(P):
-            d2 = ((P - X[0:3]) ** 2).sum(axis=1)
-            k = int(d2.argmin())
-            if d2[k] < self.sep_seen[0] ** 2:
-                self.sep_seen = (math.sqrt(d2[k]), agent.aircraft_id, agent.nb_ids_used[k],
-                                 agent.time_s)
-        if not self.logging or agent.step % self.out_every:
+    def _record(self, agents: list[Agent], X: np.ndarray, rotors: np.ndarray,
+                sat: np.ndarray, S1: np.ndarray, DIAG: np.ndarray, nb_p: np.ndarray,
+                use: np.ndarray, nb_ids: np.ndarray) -> None:
+        """Statistics and log rows of the given agents' commands at one step: own states
+        X (m, 13), rotors (m, 4), sat (m,), stage-1 rows S1 and diagnostics DIAG; the
+        neighbour positions they used are ``nb_p[use[i]]`` (ids ``nb_ids``)."""
+        t = agents[0].time_s
+        idx = [a.instance for a in agents]
+        self.stats.add(idx, t, X, rotors, sat, S1[:, S1_GUARD], DIAG[:, D_ATT_ERR])
+        if nb_p.shape[0]:
+            d2 = ((nb_p[None, :, :] - X[:, None, 0:3]) ** 2).sum(axis=2)
+            d2[~use] = math.inf
+            i, j = np.unravel_index(int(d2.argmin()), d2.shape)
+            if d2[i, j] < self.sep_seen[0] ** 2:
+                self.sep_seen = (math.sqrt(d2[i, j]), agents[i].aircraft_id, int(nb_ids[j]), t)
+        if not self.logging:
             return
-        slot = self.pending_rows.setdefault(agent.step, {})
-        slot[agent.instance] = (X.copy(), s1.copy(), diag.copy(), agent.last_rotors.copy(), sat)
-        if len(slot) == len(self.all_ids):
-            self._emit_row(agent.time_s, slot)
-            del self.pending_rows[agent.step]
+        for i, a in enumerate(agents):
+            if a.step % self.out_every:
+                continue
+            slot = self.pending_rows.setdefault(a.step, {})
+            slot[a.instance] = (X[i].copy(), S1[i].copy(), DIAG[i].copy(), rotors[i].copy(),
+                                sat[i])
+            if len(slot) == len(self.all_ids):
+                self._emit_row(a.time_s, slot)
+                del self.pending_rows[a.step]
 
     def _emit_row(self, t: float, slot: dict) -> None:
         from ground.simulate import Diagnostics
@@ -814,18 +817,21 @@ class _RunStats:
         self.rot_max = -math.inf
         self.sep = (math.inf, -1, -1, 0.0)
 
-    def add(self, i, t, X, rotors, sat, guard, att_err) -> None:
-        if sat:
+    def add(self, idx: list[int], t: float, X: np.ndarray, rotors: np.ndarray,
+            sat: np.ndarray, guard: np.ndarray, att_err: np.ndarray) -> None:
+        """One step of the aircraft ``idx`` (0-based): arrays with one row per aircraft."""
+        hit = sat != 0
+        if hit.any():
+            i = np.asarray(idx)[hit]
             self.sat_steps[i] += 1
             self.sat_last[i] = t
-        if guard > 0:
-            self.guard_steps[i] += 1
-        w = math.sqrt(X[10] * X[10] + X[11] * X[11] + X[12] * X[12])
-        if w > self.max_rate[i]:
-            self.max_rate[i] = w
-        if att_err < FIVE_DEG and math.isnan(self.under5[i]):
-            self.under5[i] = t
-        lo, hi = min(rotors), max(rotors)
+        self.guard_steps[idx] += guard > 0
+        w = np.sqrt((X[:, 10:13] ** 2).sum(axis=1))
+        self.max_rate[idx] = np.maximum(self.max_rate[idx], w)
+        first = (att_err < FIVE_DEG) & np.isnan(self.under5[idx])
+        if first.any():
+            self.under5[np.asarray(idx)[first]] = t
+        lo, hi = rotors.min(), rotors.max()
         if lo < self.rot_min:
             self.rot_min = float(lo)
         if hi > self.rot_max:
