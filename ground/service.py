@@ -325,8 +325,7 @@ class GroundService:
 
     def _poll(self, timeout: float) -> None:
         fds = [a.link.fileno() for a in self.agents] + [self.bus.fileno()]
-        for s in self.bus.drain():  # first: in real time the newest neighbour data counts
-            self._on_sample(s)
+        self._drain_bus()  # first: in real time the newest neighbour data counts
         try:
             ready, _, _ = select.select(fds, [], [], timeout)
         except InterruptedError:
@@ -339,8 +338,7 @@ class GroundService:
                     M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3))
         for fd in ready:
             if fd == self.bus.fileno():
-                for s in self.bus.drain():
-                    self._on_sample(s)
+                self._drain_bus()
             else:
                 agent = self.by_fd[fd]
                 msgs = agent.link.receive()
@@ -442,11 +440,8 @@ class GroundService:
                 # them before waiting on the sockets again.
                 while True:
                     self._advance_lockstep()
-                    got = self.bus.drain()
-                    if not got:
+                    if not self._drain_bus():
                         break
-                    for smp in got:
-                        self._on_sample(smp)
             self._status()
 
     def _status(self) -> None:
@@ -487,24 +482,44 @@ class GroundService:
         agent.round = 1
         self.bus.publish(_sample_from(agent, 1), agent.aircraft_id)
 
+    def _drain_bus(self) -> int:
+        """Take the samples that arrived; how many."""
+        if self.realtime:
+            got = self.bus.drain()
+            for s in got:
+                self._on_sample(s)
+            return len(got)
+        rec = self.bus.drain_records()
+        if len(rec):
+            self._on_records(rec)
+        return len(rec)
+
     def _on_sample(self, s: StateSample) -> None:
+        """Real time: the newest sample of each aircraft."""
         if s.aircraft_id in self.dropped:
             self.dropped.discard(s.aircraft_id)  # it came back
-        if self.realtime:
-            self.latest[s.aircraft_id] = (s, time.monotonic())
-            return
-        k = s.aircraft_id - 1
-        if not 0 <= k < len(self.all_ids) or s.sequence < self.lock_step:
-            return  # not of this swarm, or of a step every agent here is done with
-        tab = self.tables.get(s.sequence)
-        if tab is None:
-            tab = self.tables[s.sequence] = (np.zeros((len(self.all_ids), 19)),
-                                             np.zeros(len(self.all_ids), dtype=np.int64))
-        T, have = tab
-        if s.order > have[k]:
-            T[k] = s.data
-            T[k, 3 * s.order + 3:12] = 0.0  # derivatives not sent: never read (Remark 4.2)
-            have[k] = s.order
+        self.latest[s.aircraft_id] = (s, time.monotonic())
+
+    def _on_records(self, rec: np.ndarray) -> None:
+        """Lockstep: samples into the table of their step (the highest order counts)."""
+        n = len(self.all_ids)
+        data = rec["data"]
+        for r, (aid, seq, order) in enumerate(zip(rec["aircraft_id"].tolist(),
+                                                  rec["sequence"].tolist(),
+                                                  rec["order"].tolist(), strict=True)):
+            if aid in self.dropped:
+                self.dropped.discard(aid)  # it came back
+            k = aid - 1
+            if not 0 <= k < n or seq < self.lock_step:
+                continue  # not of this swarm, or of a step every agent here is done with
+            tab = self.tables.get(seq)
+            if tab is None:
+                tab = self.tables[seq] = (np.zeros((n, 19)), np.zeros(n, dtype=np.int64))
+            T, have = tab
+            if order > have[k]:
+                T[k] = data[r]
+                T[k, 3 * order + 3:12] = 0.0  # derivatives not sent: never read (Remark 4.2)
+                have[k] = order
 
     def _reference(self, agent: Agent) -> tuple[np.ndarray, np.ndarray]:
         """The agent's own reference (eta_id and 4 derivatives, psi_id and 2) at its time."""

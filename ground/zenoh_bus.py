@@ -24,15 +24,18 @@ import os
 import threading
 from dataclasses import dataclass, field
 
+import numpy as np
 import zenoh
 
 from protocol.zenoh_schema import (
+    STATE_DTYPE,
     PayloadError,
     StateSample,
     aircraft_id_of,
     alive_key,
     all_alive,
     all_states,
+    decode_states,
     state_key,
     status_key,
 )
@@ -40,6 +43,7 @@ from protocol.zenoh_schema import (
 log = logging.getLogger("quadswarm.zenoh")
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+_NO_RECORDS = np.zeros(0, dtype=STATE_DTYPE)
 
 
 @dataclass
@@ -118,6 +122,7 @@ class SwarmBus:
         self.samples_rx = 0
         self.samples_tx = 0
         self.samples_bad = 0
+        self._key_ids: dict[str, int] = {}
         self._pubs = {i: self.session.declare_publisher(state_key(swarm, i))
                       for i in self.local_ids}
         self._status_pub = self.session.declare_publisher(status_key(swarm))
@@ -188,6 +193,41 @@ class SwarmBus:
                 continue
             self.samples_rx += 1
             out.append(s)
+
+    def drain_records(self) -> np.ndarray:
+        """:meth:`drain` for many samples at once: the valid ones as ``STATE_DTYPE``
+        records (protocol.zenoh_schema.decode_states), malformed ones counted."""
+        try:
+            while os.read(self._r, 4096):
+                pass
+        except BlockingIOError:
+            pass
+        payloads, key_ids = [], []
+        recv = self._sub.try_recv
+        ids = self._key_ids
+        while True:
+            sample = recv()
+            if sample is None:
+                break
+            key = str(sample.key_expr)
+            kid = ids.get(key)
+            if kid is None:
+                try:
+                    kid = aircraft_id_of(key)
+                except PayloadError:
+                    kid = -1
+                if len(ids) < 4096:
+                    ids[key] = kid
+            payloads.append(sample.payload.to_bytes())
+            key_ids.append(kid)
+        if not payloads:
+            return _NO_RECORDS
+        rec, ok = decode_states(payloads)
+        ok &= rec["aircraft_id"] == np.array(key_ids)
+        n_ok = int(ok.sum())
+        self.samples_rx += n_ok
+        self.samples_bad += len(payloads) - n_ok
+        return rec if n_ok == len(payloads) else rec[ok]
 
     def membership_changes(self) -> tuple[list[int], list[int]]:
         with self._lock:

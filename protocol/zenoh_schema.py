@@ -30,7 +30,8 @@ body frame (x forward, y left, z up):
 | 124 | 4 x float64 | attitude quaternion, Hamilton, scalar first, body -> earth |
 | 156 | 3 x float64 | body rates, rad/s |
 
-Decoding for outside tools: ``struct.unpack("<4sHBBIQd19d", payload)``.
+Decoding for outside tools: ``struct.unpack("<4sHBBIQd19d", payload)``, or many at once
+with numpy: ``np.frombuffer(b"".join(payloads), dtype=STATE_DTYPE)`` (:func:`decode_states`).
 """
 
 from __future__ import annotations
@@ -45,6 +46,12 @@ MAGIC = b"QSWS"
 VERSION = 1
 _FMT = struct.Struct("<4sHBBIQd19d")
 PAYLOAD_SIZE = _FMT.size
+
+# The same record as a numpy structured type: ``data`` holds the 19 floats.
+STATE_DTYPE = np.dtype([("magic", "S4"), ("version", "<u2"), ("order", "u1"), ("flags", "u1"),
+                        ("aircraft_id", "<u4"), ("sequence", "<u8"), ("time_s", "<f8"),
+                        ("data", "<f8", (19,))])
+assert STATE_DTYPE.itemsize == PAYLOAD_SIZE
 
 FLAG_ARMED = 1
 FLAG_FAILSAFE = 2
@@ -148,3 +155,25 @@ class StateSample:
                    velocity_m_s=d[3:6], acceleration_m_s2=d[6:9], jerk_m_s3=d[9:12],
                    quaternion=d[12:16], body_rate_rad_s=d[16:19], order=order, flags=v[3],
                    data=d)
+
+
+_DERIVATIVE_COLUMNS = np.arange(12)
+
+
+def decode_states(payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """Many payloads at once (the ground service's lockstep path): the records as
+    :data:`STATE_DTYPE` and a mask of those :meth:`StateSample.decode` would accept (size,
+    magic, version, order, finite time and fields up to the order, attitude and rates)."""
+    sized = np.array([len(p) == PAYLOAD_SIZE for p in payloads], dtype=bool)
+    blank = bytes(PAYLOAD_SIZE)
+    rec = np.frombuffer(b"".join(p if ok else blank for p, ok in zip(payloads, sized,
+                                                                       strict=True)),
+                        dtype=STATE_DTYPE)
+    order = rec["order"]
+    d = rec["data"]
+    needed = _DERIVATIVE_COLUMNS[None, :] < (6 + 3 * (order.astype(np.int64) - 1))[:, None]
+    ok = (sized & (rec["magic"] == MAGIC) & (rec["version"] == VERSION)
+          & (order >= 1) & (order <= 3) & np.isfinite(rec["time_s"])
+          & (np.isfinite(d[:, 0:12]) | ~needed).all(axis=1)
+          & np.isfinite(d[:, 12:19]).all(axis=1))
+    return rec, ok
