@@ -26,10 +26,18 @@ their own stage-1 results, so each step has three rounds on
    its control at all, Remark 4.2) it computes its jerk and publishes it (order 3);
    with their order-3 samples it computes the command and sends it to the airframe.
 
-Every agent publishes all three rounds, so an agent that considers a pair active never
-waits for a sample that is not coming, whatever its neighbour decided. The result equals
-the in-process fixed-step run fed the same states; the only differences are the float32
-fields of ODOMETRY and HIL_ACTUATOR_CONTROLS.
+An agent publishes rounds 2 and 3 whenever some chi_ij is below b (with a margin for the
+last bits of chi's two evaluations), so an agent that considers a pair active never waits
+for a sample that is not coming, whatever its neighbour decided. The result equals the
+in-process fixed-step run fed the same states; the only differences are the float32 fields
+of ODOMETRY and HIL_ACTUATOR_CONTROLS.
+
+The agents of one process go through the rounds together: once every one of them has its
+step-k telemetry and the samples a round needs have arrived, one compiled call
+(:mod:`ground.batch_control`) computes that round for all of them, each from its own state
+and the samples in the step's table (bit for bit the per-agent passes). Samples are decoded
+many at a time (``protocol.zenoh_schema.decode_states``); all commands go out before the
+step's records are written.
 
 Real time (``--realtime``). Each agent computes on every telemetry arrival with the newest
 neighbour samples, extrapolated to its own time with their derivatives, and publishes one
