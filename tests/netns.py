@@ -86,11 +86,11 @@ def _ns_pids(ns: str) -> list[int]:
     return [int(x) for x in p.stdout.split() if x.isdigit()]
 
 
-def tagged_pids(tag: str) -> list[int]:
-    """Live (non-zombie) processes whose environment carries ``QSNETNS_TAG=tag``
-    (or, for ``tag`` = :data:`BASE`, any of our tags)."""
+def tagged_processes(tag: str) -> dict[int, str]:
+    """Live (non-zombie) processes whose environment carries ``QSNETNS_TAG=<tag>...``
+    (a prefix match: ``tag`` = :data:`BASE` finds every topology's), pid -> full tag."""
     want = f"{TAG_ENV}={tag}".encode()
-    out = []
+    out = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit() or int(d.name) == os.getpid():
             continue
@@ -99,9 +99,17 @@ def tagged_pids(tag: str) -> list[int]:
             state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
         except OSError:
             continue
-        if state != "Z" and any(v.startswith(want) for v in env.split(b"\0")):
-            out.append(int(d.name))
+        if state == "Z":
+            continue
+        for v in env.split(b"\0"):
+            if v.startswith(want):
+                out[int(d.name)] = v.split(b"=", 1)[1].decode(errors="replace")
+                break
     return out
+
+
+def tagged_pids(tag: str) -> list[int]:
+    return sorted(tagged_processes(tag))
 
 
 def _pid_alive(pid: int) -> bool:
@@ -127,14 +135,14 @@ def netns_unavailable() -> str | None:
         return f"network namespaces need Linux (this is {sys.platform})"
     if shutil.which("ip") is None:
         return "iproute2 ('ip') is not installed"
-    if os.geteuid() != 0:
-        return f"network namespaces need root (CAP_SYS_ADMIN, CAP_NET_ADMIN); euid {os.geteuid()}"
+    who = "" if os.geteuid() == 0 else f" (euid {os.geteuid()}: they need root or " \
+        "CAP_SYS_ADMIN and CAP_NET_ADMIN)"
     a, b = f"{BASE}probe{os.getpid() % 100000}a", f"{BASE}probe{os.getpid() % 100000}b"
     try:
         for ns in (a, b):
             p = _ip("netns", "add", ns, check=False)
             if p.returncode != 0:
-                return f"'ip netns add' is not permitted here: {p.stderr.strip()}"
+                return f"'ip netns add' is not permitted here{who}: {p.stderr.strip()}"
         steps = [("-n", a, "link", "add", "qsbr", "type", "bridge"),
                  ("-n", a, "link", "add", "qsv", "type", "veth", "peer", "name", "eth0",
                   "netns", b),
@@ -144,7 +152,7 @@ def netns_unavailable() -> str | None:
         for s in steps:
             p = _ip(*s, check=False)
             if p.returncode != 0:
-                return f"'ip {' '.join(s)}' failed here: {p.stderr.strip()}"
+                return f"'ip {' '.join(s)}' failed here{who}: {p.stderr.strip()}"
         return None
     except (OSError, subprocess.SubprocessError) as exc:  # pragma: no cover
         return f"iproute2 failed: {exc}"
@@ -517,16 +525,27 @@ class Topology:
         return leftovers(self.prefix, [p.pid for p in self.procs])
 
 
-def leftovers(prefix: str = BASE, pids: list[int] = ()) -> list[str]:
+def others_live_prefixes() -> set[str]:
+    """Prefixes of topologies other live processes own (a concurrent test run)."""
+    return {o["prefix"] for o in _live_owner_files()
+            if int(o.get("pid", 0)) != os.getpid() and _pid_alive(int(o.get("pid", 0)))}
+
+
+def leftovers(prefix: str = BASE, pids: list[int] = (), ignore: set[str] = frozenset()
+              ) -> list[str]:
     """Everything of topologies ``prefix*`` still there: namespaces, /etc/netns dirs,
-    owner files, tagged processes, and any of ``pids`` still alive."""
-    out = [f"namespace {ns}" for ns in namespaces() if ns.startswith(prefix)]
+    owner files, tagged processes, and any of ``pids`` still alive; topologies whose prefix
+    is in ``ignore`` are left out."""
+    def ours(name: str) -> bool:
+        return name.startswith(prefix) and not any(name.startswith(i) for i in ignore)
+
+    out = [f"namespace {ns}" for ns in namespaces() if ours(ns)]
     if NETNS_ETC.is_dir():
-        out += [f"dir {d}" for d in NETNS_ETC.iterdir() if d.name.startswith(prefix)]
+        out += [f"dir {d}" for d in NETNS_ETC.iterdir() if ours(d.name)]
     if STATE_DIR.is_dir():
-        out += [f"owner file {f}" for f in STATE_DIR.glob(f"{prefix}*.json")]
-    tagged = tagged_pids(prefix)
-    out += [f"process {pid} tagged {prefix}" for pid in tagged]
+        out += [f"owner file {f}" for f in STATE_DIR.glob(f"{prefix}*.json") if ours(f.name)]
+    tagged = {pid: tag for pid, tag in tagged_processes(prefix).items() if ours(tag)}
+    out += [f"process {pid} tagged {tag}" for pid, tag in tagged.items()]
     out += [f"process {pid} still alive" for pid in pids if _pid_alive(pid)
             and pid not in tagged]
     return out

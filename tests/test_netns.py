@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -109,6 +111,10 @@ class Swarm:
             name = f"airframe-{i}"
             line = self.procs[name].wait_for("quadswarm-airframe ready", 120)
             assert f"lockstep={int(not self.realtime)}" in line, line
+            # telemetry goes to its agent's host, found by name in this namespace's hosts
+            g = _ground_of(i)
+            self.procs[name].wait_for(
+                f"offboard link: {g} resolved to {self.net.ip[g]}:{14540 + i}", 30, "stderr")
             # compose starts the ground once every airframe passes its healthcheck
             hc = self.services[name].healthcheck
             assert hc
@@ -156,6 +162,16 @@ def _check_topology(net: netns.Topology) -> None:
     assert got == [net.ip[s] for s in SERVICES]
     addr = net.run("ground-b", ["ip", "-4", "-o", "addr", "show", "dev", "eth0"])
     assert f"{net.ip['ground-b']}/24" in addr
+    # separate network stacks ("hosts"), none of them the test's own
+    inodes = {net.run(s, ["readlink", "/proc/self/ns/net"]).strip() for s in SERVICES}
+    assert len(inodes) == len(SERVICES) and os.readlink("/proc/self/ns/net") not in inodes
+    # the only way out of a service namespace is the private subnet: no default route
+    routes = net.run("airframe-0", ["ip", "-4", "route", "show"]).strip().splitlines()
+    assert len(routes) == 1 and routes[0].startswith(f"{netns.SUBNET}.{net.octet}.0/24"), routes
+    # nothing of the topology in the host's namespace
+    host_links = subprocess.run(["ip", "-o", "link", "show"], capture_output=True,
+                                text=True).stdout
+    assert net.prefix not in host_links
 
 
 def test_lockstep_paper_across_namespaces_matches_the_single_host_run(netns_ok, tmp_path):
@@ -371,7 +387,32 @@ def test_cleanup_on_failure_leaves_nothing(netns_ok, tmp_path):
         assert net.cleanup_errors == []
 
 
+def test_a_killed_run_is_cleaned_up_by_the_next(netns_ok, tmp_path):
+    """SIGKILL leaves no chance to clean up: the children die with their parent
+    (PR_SET_PDEATHSIG) and the next topology removes the dead owner's namespaces."""
+    code = ("import sys, time; sys.path.insert(0, sys.argv[1]); import netns; "
+            "t = netns.Topology(['a', 'b'], sys.argv[2]).__enter__(); "
+            "t.spawn('a', ['sleep', '300']); print(t.prefix, flush=True); time.sleep(300)")
+    owner = subprocess.Popen([sys.executable, "-c", code, str(Path(netns.__file__).parent),
+                              str(tmp_path / "logs")], stdout=subprocess.PIPE, text=True)
+    try:
+        prefix = owner.stdout.readline().strip()
+        assert prefix.startswith(netns.BASE), prefix
+        assert f"{prefix}-a" in netns.namespaces()
+    finally:
+        owner.kill()
+        owner.wait()
+    deadline = time.monotonic() + 10
+    while netns.tagged_pids(prefix) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert netns.tagged_pids(prefix) == []  # the sleep died with its parent
+    assert f"{prefix}-a" in netns.namespaces()  # but the namespaces are still there
+    removed = netns.reap_stale()
+    assert {f"{prefix}-switch", f"{prefix}-a", f"{prefix}-b"} <= set(removed)
+    assert netns.leftovers(prefix) == []
+
+
 def test_nothing_left_behind(netns_ok):
     """After the tests above: no namespace, /etc/netns directory, owner file or process of
-    any quadswarm test topology."""
-    assert netns.leftovers(netns.BASE) == []
+    any quadswarm test topology (those of a concurrent run are its own business)."""
+    assert netns.leftovers(netns.BASE, ignore=netns.others_live_prefixes()) == []
