@@ -33,7 +33,6 @@ of a swarm; :func:`read_observed` loads what it wrote.
 from __future__ import annotations
 
 import ctypes
-import errno
 import functools
 import json
 import os
@@ -280,7 +279,18 @@ def reap_stale() -> list[str]:
                 removed.append(ns)
             shutil.rmtree(NETNS_ETC / ns, ignore_errors=True)
         (STATE_DIR / f"{prefix}.json").unlink(missing_ok=True)
+    _remove_empty_dirs()
     return removed
+
+
+def _remove_empty_dirs() -> None:
+    """/etc/netns and our state directory once nothing is in them (an empty /etc/netns has
+    no function; ``ip netns`` makes it again when needed)."""
+    for d in (NETNS_ETC, STATE_DIR):
+        try:
+            d.rmdir()
+        except OSError:  # not empty (another topology) or not there
+            pass
 
 
 def _kill(pid: int, sig: int) -> None:
@@ -323,7 +333,6 @@ class Topology:
         self.procs: list[Proc] = []
         self.made_ns: list[str] = []
         self.made_etc: list[Path] = []
-        self._etc_created = False
         self.cleanup_errors: list[str] = []
         self._closed = False
         self._owner = STATE_DIR / f"{self.prefix}.json"
@@ -360,8 +369,6 @@ class Topology:
         self._add_ns(self.switch)
         _ip("-n", self.switch, "link", "add", self.bridge, "type", "bridge")
         _ip("-n", self.switch, "link", "set", self.bridge, "up")
-        if not NETNS_ETC.exists():
-            self._etc_created = True
         NETNS_ETC.mkdir(exist_ok=True)
         hosts = "127.0.0.1 localhost\n::1 localhost ip6-localhost ip6-loopback\n" + "".join(
             f"{self.ip[s]} {s}\n" for s in self.services)
@@ -509,17 +516,8 @@ class Topology:
                     self.cleanup_errors.append(f"ip netns del {ns}: {p.stderr.strip()}")
         for etc in self.made_etc:
             shutil.rmtree(etc, ignore_errors=True)
-        if self._etc_created:
-            try:
-                NETNS_ETC.rmdir()
-            except OSError as exc:
-                if exc.errno not in (errno.ENOTEMPTY, errno.ENOENT, errno.EEXIST):
-                    raise
         self._owner.unlink(missing_ok=True)
-        try:
-            STATE_DIR.rmdir()
-        except OSError:
-            pass
+        _remove_empty_dirs()
 
     def leftovers(self) -> list[str]:
         return leftovers(self.prefix, [p.pid for p in self.procs])

@@ -415,4 +415,8 @@ def test_a_killed_run_is_cleaned_up_by_the_next(netns_ok, tmp_path):
 def test_nothing_left_behind(netns_ok):
     """After the tests above: no namespace, /etc/netns directory, owner file or process of
     any quadswarm test topology (those of a concurrent run are its own business)."""
-    assert netns.leftovers(netns.BASE, ignore=netns.others_live_prefixes()) == []
+    others = netns.others_live_prefixes()
+    assert netns.leftovers(netns.BASE, ignore=others) == []
+    if not others:  # and not even the empty directories
+        assert not netns.NETNS_ETC.exists() or any(netns.NETNS_ETC.iterdir())
+        assert not netns.STATE_DIR.exists()
