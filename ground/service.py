@@ -36,8 +36,8 @@ The agents of one process go through the rounds together: once every one of them
 step-k telemetry and the samples a round needs have arrived, one compiled call
 (:mod:`ground.batch_control`) computes that round for all of them, each from its own state
 and the samples in the step's table (bit for bit the per-agent passes). Samples are decoded
-many at a time (``protocol.zenoh_schema.decode_states``); all commands go out before the
-step's records are written.
+straight into the step's table (``protocol.zenoh_schema.decode_fields``); all commands go
+out before the step's records are written.
 
 Real time (``--realtime``). Each agent computes on every telemetry arrival with the newest
 neighbour samples, extrapolated to its own time with their derivatives, and publishes one
@@ -278,7 +278,7 @@ class GroundService:
         self.by_id = {a.aircraft_id: a for a in self.agents}
         self.by_fd = {a.link.fileno(): a for a in self.agents}
         # lockstep: step -> (samples' payload floats (N, 19) by aircraft id - 1, orders (N,))
-        self.tables: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.tables: dict[int, tuple[np.ndarray, list[int]]] = {}
         self.batch: BatchControl | None = None
         self.lock_round = 0  # of this process's agents: 0 waiting for telemetry, 1..3 rounds
         self.lock_step = -1
@@ -290,9 +290,9 @@ class GroundService:
         self.logging = set(self.by_id) == set(self.all_ids)
         self.rows: list[np.ndarray] = []
         self.pending_rows: dict[int, dict[int, tuple]] = {}
+        self.complete_rows: list[tuple[float, dict]] = []
         self.latency_us: list[float] = []
         self.stats = _RunStats(len(self.all_ids))
-        self.sep_seen = (math.inf, -1, -1, 0.0)  # closest neighbour any agent here saw
         self._ref_t = math.nan
         self._nbs_cache: dict = {}
         self._use_cache: dict = {}
@@ -316,6 +316,8 @@ class GroundService:
             self._finish_links()
         finally:
             self.progress.close()
+        self.stats.flush()
+        self._make_rows()
         wall = time.perf_counter() - wall0
         summary = self._summary(wall)
         if self.out_dir is not None:
@@ -346,6 +348,7 @@ class GroundService:
                     M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3))
         for fd in ready:
             if fd == self.bus.fileno():
+                self.bus.clear_wake()
                 self._drain_bus()
             else:
                 agent = self.by_fd[fd]
@@ -497,10 +500,10 @@ class GroundService:
             for s in got:
                 self._on_sample(s)
             return len(got)
-        rec = self.bus.drain_records()
-        if len(rec):
-            self._on_records(rec)
-        return len(rec)
+        got = self.bus.drain_fields()
+        if got:
+            self._on_fields(got)
+        return len(got)
 
     def _on_sample(self, s: StateSample) -> None:
         """Real time: the newest sample of each aircraft."""
@@ -508,13 +511,10 @@ class GroundService:
             self.dropped.discard(s.aircraft_id)  # it came back
         self.latest[s.aircraft_id] = (s, time.monotonic())
 
-    def _on_records(self, rec: np.ndarray) -> None:
+    def _on_fields(self, got: list[tuple]) -> None:
         """Lockstep: samples into the table of their step (the highest order counts)."""
         n = len(self.all_ids)
-        data = rec["data"]
-        for r, (aid, seq, order) in enumerate(zip(rec["aircraft_id"].tolist(),
-                                                  rec["sequence"].tolist(),
-                                                  rec["order"].tolist(), strict=True)):
+        for aid, seq, order, _flags, _t, floats in got:
             if aid in self.dropped:
                 self.dropped.discard(aid)  # it came back
             k = aid - 1
@@ -522,10 +522,10 @@ class GroundService:
                 continue  # not of this swarm, or of a step every agent here is done with
             tab = self.tables.get(seq)
             if tab is None:
-                tab = self.tables[seq] = (np.zeros((n, 19)), np.zeros(n, dtype=np.int64))
+                tab = self.tables[seq] = (np.zeros((n, 19)), [0] * n)
             T, have = tab
             if order > have[k]:
-                T[k] = data[r]
+                T[k] = floats
                 T[k, 3 * order + 3:12] = 0.0  # derivatives not sent: never read (Remark 4.2)
                 have[k] = order
 
@@ -585,20 +585,20 @@ class GroundService:
                 self.lock_step = k
                 self.lock_round = 1
                 self._X, self._eta, self._use = self._lockstep_arrays()
-                self._need = self._use.any(axis=0)
+                self._need = np.flatnonzero(self._use.any(axis=0)).tolist()
             tab = self.tables.get(self.lock_step)
             if tab is None:
                 return
             T, have = tab
             bc = self.batch
             if self.lock_round == 1:
-                if not (have[self._need] >= 1).all():
+                if not all(have[j] >= 1 for j in self._need):
                     return
                 acc = bc.pass_acceleration(self._X, T, self._use, self._eta, self._ref_y)
                 chi = bc.chi
                 b = bc.b
                 self._active = self._use & (chi < b)
-                self._need = self._active.any(axis=0)
+                self._need = np.flatnonzero(self._active.any(axis=0)).tolist()
                 # Publish the derivative rounds when some neighbour may need them: chi is
                 # symmetric, but its two evaluations can differ in the last bits.
                 self._publish = (self._use & (chi < b + 1e-9 * (abs(b) + 1.0))).any(axis=1)
@@ -609,7 +609,7 @@ class GroundService:
                         self.bus.publish(_sample_from(a, 2), a.aircraft_id)
                 self.lock_round = 2
             elif self.lock_round == 2:
-                if not (have[self._need] >= 2).all():
+                if not all(have[j] >= 2 for j in self._need):
                     return
                 jerk = bc.pass_jerk(self._X, T, self._use, self._eta, self._ref_y)
                 for i, a in enumerate(agents):
@@ -619,7 +619,7 @@ class GroundService:
                         self.bus.publish(_sample_from(a, 3), a.aircraft_id)
                 self.lock_round = 3
             else:
-                if not (have[self._need] >= 3).all():
+                if not all(have[j] >= 3 for j in self._need):
                     return
                 rotors, sat = bc.command(self._X, T, self._use, self._eta, self._ref_y)
                 for i, a in enumerate(agents):
@@ -691,16 +691,13 @@ class GroundService:
                 use: np.ndarray, nb_ids: np.ndarray) -> None:
         """Statistics and log rows of the given agents' commands at one step: own states
         X (m, 13), rotors (m, 4), sat (m,), stage-1 rows S1 and diagnostics DIAG; the
-        neighbour positions they used are ``nb_p[use[i]]`` (ids ``nb_ids``)."""
+        neighbour positions they used are ``nb_p[use[i]]`` (ids ``nb_ids``). Buffered:
+        the statistics are folded in every few hundred steps and the log rows are made
+        after the run, off the lockstep's critical path."""
         t = agents[0].time_s
-        idx = [a.instance for a in agents]
-        self.stats.add(idx, t, X, rotors, sat, S1[:, S1_GUARD], DIAG[:, D_ATT_ERR])
-        if nb_p.shape[0]:
-            d2 = ((nb_p[None, :, :] - X[:, None, 0:3]) ** 2).sum(axis=2)
-            d2[~use] = math.inf
-            i, j = np.unravel_index(int(d2.argmin()), d2.shape)
-            if d2[i, j] < self.sep_seen[0] ** 2:
-                self.sep_seen = (math.sqrt(d2[i, j]), agents[i].aircraft_id, int(nb_ids[j]), t)
+        self.stats.push(tuple(a.instance for a in agents), [a.aircraft_id for a in agents],
+                        t, X, rotors, sat, S1[:, S1_GUARD], DIAG[:, D_ATT_ERR], nb_p, use,
+                        nb_ids)
         if not self.logging:
             return
         for i, a in enumerate(agents):
@@ -710,8 +707,14 @@ class GroundService:
             slot[a.instance] = (X[i].copy(), S1[i].copy(), DIAG[i].copy(), rotors[i].copy(),
                                 sat[i])
             if len(slot) == len(self.all_ids):
-                self._emit_row(a.time_s, slot)
+                self.complete_rows.append((a.time_s, slot))
                 del self.pending_rows[a.step]
+
+    def _make_rows(self) -> None:
+        """The log rows of the run (after it)."""
+        for t, slot in self.complete_rows:
+            self._emit_row(t, slot)
+        self.complete_rows = []
 
     def _emit_row(self, t: float, slot: dict) -> None:
         from ground.simulate import Diagnostics
@@ -770,9 +773,9 @@ class GroundService:
                                       "p99": float(np.percentile(lat, 99)),
                                       "max": float(np.max(lat)), "count": len(self.latency_us)},
                "departures": self.departures, "stop_reason": self.stop_reason,
-               "min_separation_seen_m": self.sep_seen[0],
-               "min_separation_seen_pair": [self.sep_seen[1], self.sep_seen[2]],
-               "min_separation_seen_time_s": self.sep_seen[3],
+               "min_separation_seen_m": self.stats.seen[0],
+               "min_separation_seen_pair": [self.stats.seen[1], self.stats.seen[2]],
+               "min_separation_seen_time_s": self.stats.seen[3],
                "mode": "distributed-realtime" if self.realtime else "distributed-lockstep",
                "completed": all(a.done for a in self.agents) and self.stop_reason is None}
         if self.logging and self.rows:
@@ -839,26 +842,63 @@ class _RunStats:
         self.rot_min = math.inf
         self.rot_max = -math.inf
         self.sep = (math.inf, -1, -1, 0.0)
+        self.seen = (math.inf, -1, -1, 0.0)  # closest neighbour any agent here saw
+        self._bufs: dict[tuple, dict] = {}
 
-    def add(self, idx: list[int], t: float, X: np.ndarray, rotors: np.ndarray,
-            sat: np.ndarray, guard: np.ndarray, att_err: np.ndarray) -> None:
-        """One step of the aircraft ``idx`` (0-based): arrays with one row per aircraft."""
-        hit = sat != 0
-        if hit.any():
-            i = np.asarray(idx)[hit]
-            self.sat_steps[i] += 1
-            self.sat_last[i] = t
-        self.guard_steps[idx] += guard > 0
-        w = np.sqrt((X[:, 10:13] ** 2).sum(axis=1))
-        self.max_rate[idx] = np.maximum(self.max_rate[idx], w)
-        first = (att_err < FIVE_DEG) & np.isnan(self.under5[idx])
-        if first.any():
-            self.under5[np.asarray(idx)[first]] = t
-        lo, hi = rotors.min(), rotors.max()
-        if lo < self.rot_min:
-            self.rot_min = float(lo)
-        if hi > self.rot_max:
-            self.rot_max = float(hi)
+    CHUNK = 256
+
+    def push(self, idx: tuple[int, ...], ids: list[int], t: float, X: np.ndarray,
+             rotors: np.ndarray, sat: np.ndarray, guard: np.ndarray, att_err: np.ndarray,
+             nb_p: np.ndarray, use: np.ndarray, nb_ids: np.ndarray) -> None:
+        """One step of the aircraft ``idx`` (0-based; MAVLink ids ``ids``), one row per
+        aircraft; the neighbours they saw are ``nb_p[use[i]]`` (ids ``nb_ids``). Buffered
+        per group of aircraft and neighbour set."""
+        key = (idx, use.shape)
+        b = self._bufs.get(key)
+        if b is not None and b["use"] is not use and not (
+                np.array_equal(use, b["use"]) and np.array_equal(nb_ids, b["nb_ids"])):
+            self._flush(key)
+            b = None
+        if b is None:
+            b = self._bufs[key] = {"rows": [], "use": use, "nb_ids": nb_ids, "ids": ids}
+        b["rows"].append((t, X[:, 10:13].copy(), X[:, 0:3].copy(), rotors.copy(), sat.copy(),
+                          guard.copy(), att_err.copy(), nb_p.copy()))
+        if len(b["rows"]) >= self.CHUNK:
+            self._flush(key)
+
+    def flush(self) -> None:
+        """Fold every buffered step into the statistics."""
+        for key in list(self._bufs):
+            self._flush(key)
+
+    def _flush(self, key: tuple) -> None:
+        """Fold one group's buffered steps in, vectorised over steps."""
+        b = self._bufs.pop(key)
+        if not b["rows"]:
+            return
+        idx = list(key[0])
+        t, W, P, ROT, SAT, GUARD, ATT, NB = (np.array(c) for c in zip(*b["rows"],
+                                                                        strict=True))
+        hit = SAT != 0
+        self.sat_steps[idx] += hit.sum(axis=0)
+        last = np.where(hit, t[:, None], -math.inf).max(axis=0)
+        self.sat_last[idx] = np.maximum(self.sat_last[idx], last)
+        self.guard_steps[idx] += (GUARD > 0).sum(axis=0)
+        self.max_rate[idx] = np.maximum(self.max_rate[idx],
+                                        np.sqrt((W ** 2).sum(axis=2)).max(axis=0))
+        under = ATT < FIVE_DEG
+        for c, i in enumerate(idx):
+            if math.isnan(self.under5[i]) and under[:, c].any():
+                self.under5[i] = t[int(under[:, c].argmax())]
+        self.rot_min = min(self.rot_min, float(ROT.min()))
+        self.rot_max = max(self.rot_max, float(ROT.max()))
+        if NB.shape[1]:
+            d2 = ((NB[:, None, :, :] - P[:, :, None, :]) ** 2).sum(axis=3)
+            d2[:, ~b["use"]] = math.inf
+            k, i, j = np.unravel_index(int(d2.argmin()), d2.shape)
+            if d2[k, i, j] < self.seen[0] ** 2:
+                self.seen = (math.sqrt(d2[k, i, j]), b["ids"][i], int(b["nb_ids"][j]),
+                             float(t[k]))
 
     def separation(self, t, X) -> None:
         from ground.simulate import pairwise_min_distance

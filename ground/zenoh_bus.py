@@ -24,18 +24,16 @@ import os
 import threading
 from dataclasses import dataclass, field
 
-import numpy as np
 import zenoh
 
 from protocol.zenoh_schema import (
-    STATE_DTYPE,
     PayloadError,
     StateSample,
     aircraft_id_of,
     alive_key,
     all_alive,
     all_states,
-    decode_states,
+    decode_fields,
     state_key,
     status_key,
 )
@@ -43,7 +41,6 @@ from protocol.zenoh_schema import (
 log = logging.getLogger("quadswarm.zenoh")
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
-_NO_RECORDS = np.zeros(0, dtype=STATE_DTYPE)
 
 
 @dataclass
@@ -194,21 +191,25 @@ class SwarmBus:
             self.samples_rx += 1
             out.append(s)
 
-    def drain_records(self) -> np.ndarray:
-        """:meth:`drain` for many samples at once: the valid ones as ``STATE_DTYPE``
-        records (protocol.zenoh_schema.decode_states), malformed ones counted."""
+    def clear_wake(self) -> None:
+        """Empty the wake-up pipe (after select reported it)."""
         try:
             while os.read(self._r, 4096):
                 pass
         except BlockingIOError:
             pass
-        payloads, key_ids = [], []
+
+    def drain_fields(self) -> list[tuple]:
+        """:meth:`drain` without building samples: ``decode_fields`` tuples
+        ``(aircraft_id, sequence, order, flags, time_s, floats)``; malformed ones counted.
+        Leaves the wake-up pipe to :meth:`clear_wake` (a system call saved per call)."""
+        out = []
         recv = self._sub.try_recv
         ids = self._key_ids
         while True:
             sample = recv()
             if sample is None:
-                break
+                return out
             key = str(sample.key_expr)
             kid = ids.get(key)
             if kid is None:
@@ -218,16 +219,16 @@ class SwarmBus:
                     kid = -1
                 if len(ids) < 4096:
                     ids[key] = kid
-            payloads.append(sample.payload.to_bytes())
-            key_ids.append(kid)
-        if not payloads:
-            return _NO_RECORDS
-        rec, ok = decode_states(payloads)
-        ok &= rec["aircraft_id"] == np.array(key_ids)
-        n_ok = int(ok.sum())
-        self.samples_rx += n_ok
-        self.samples_bad += len(payloads) - n_ok
-        return rec if n_ok == len(payloads) else rec[ok]
+            try:
+                f = decode_fields(sample.payload.to_bytes())
+            except PayloadError:
+                self.samples_bad += 1
+                continue
+            if f[0] != kid:
+                self.samples_bad += 1  # key and payload name different aircraft
+                continue
+            self.samples_rx += 1
+            out.append(f)
 
     def membership_changes(self) -> tuple[list[int], list[int]]:
         with self._lock:

@@ -31,7 +31,7 @@ body frame (x forward, y left, z up):
 | 156 | 3 x float64 | body rates, rad/s |
 
 Decoding for outside tools: ``struct.unpack("<4sHBBIQd19d", payload)``, or many at once
-with numpy: ``np.frombuffer(b"".join(payloads), dtype=STATE_DTYPE)`` (:func:`decode_states`).
+with numpy: ``np.frombuffer(b"".join(payloads), dtype=STATE_DTYPE)``.
 """
 
 from __future__ import annotations
@@ -136,44 +136,31 @@ class StateSample:
 
     @classmethod
     def decode(cls, payload: bytes) -> StateSample:
-        if len(payload) != PAYLOAD_SIZE:
-            raise PayloadError(f"state payload of {len(payload)} bytes, expected {PAYLOAD_SIZE}")
-        v = _FMT.unpack(payload)
-        if v[0] != MAGIC:
-            raise PayloadError(f"bad magic {v[0]!r}")
-        if v[1] != VERSION:
-            raise PayloadError(f"unsupported payload version {v[1]}")
-        order = v[2]
-        if order not in (1, 2, 3):
-            raise PayloadError(f"bad derivative order {order}")
-        needed = 7 + 6 + 3 * (order - 1)
-        fin = math.isfinite
-        if not (fin(v[6]) and all(map(fin, v[7:needed])) and all(map(fin, v[19:26]))):
-            raise PayloadError("non-finite values in a state payload")
-        d = np.array(v[7:], dtype=float)  # one array; the fields are views of it
-        return cls(aircraft_id=v[4], sequence=v[5], time_s=v[6], position_m=d[0:3],
+        aid, seq, order, flags, t, floats = decode_fields(payload)
+        d = np.array(floats, dtype=float)  # one array; the fields are views of it
+        return cls(aircraft_id=aid, sequence=seq, time_s=t, position_m=d[0:3],
                    velocity_m_s=d[3:6], acceleration_m_s2=d[6:9], jerk_m_s3=d[9:12],
-                   quaternion=d[12:16], body_rate_rad_s=d[16:19], order=order, flags=v[3],
+                   quaternion=d[12:16], body_rate_rad_s=d[16:19], order=order, flags=flags,
                    data=d)
 
 
-_DERIVATIVE_COLUMNS = np.arange(12)
-
-
-def decode_states(payloads: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
-    """Many payloads at once (the ground service's lockstep path): the records as
-    :data:`STATE_DTYPE` and a mask of those :meth:`StateSample.decode` would accept (size,
-    magic, version, order, finite time and fields up to the order, attitude and rates)."""
-    sized = np.array([len(p) == PAYLOAD_SIZE for p in payloads], dtype=bool)
-    blank = bytes(PAYLOAD_SIZE)
-    rec = np.frombuffer(b"".join(p if ok else blank for p, ok in zip(payloads, sized,
-                                                                       strict=True)),
-                        dtype=STATE_DTYPE)
-    order = rec["order"]
-    d = rec["data"]
-    needed = _DERIVATIVE_COLUMNS[None, :] < (6 + 3 * (order.astype(np.int64) - 1))[:, None]
-    ok = (sized & (rec["magic"] == MAGIC) & (rec["version"] == VERSION)
-          & (order >= 1) & (order <= 3) & np.isfinite(rec["time_s"])
-          & (np.isfinite(d[:, 0:12]) | ~needed).all(axis=1)
-          & np.isfinite(d[:, 12:19]).all(axis=1))
-    return rec, ok
+def decode_fields(payload: bytes) -> tuple[int, int, int, int, float, tuple[float, ...]]:
+    """``(aircraft_id, sequence, order, flags, time_s, floats)`` of a valid version-1
+    payload, ``floats`` the 19 in payload order; :class:`PayloadError` otherwise (size,
+    magic, version, order, non-finite time or fields up to the order, attitude, rates).
+    The ground service's lockstep path uses it without building a :class:`StateSample`."""
+    if len(payload) != PAYLOAD_SIZE:
+        raise PayloadError(f"state payload of {len(payload)} bytes, expected {PAYLOAD_SIZE}")
+    v = _FMT.unpack(payload)
+    if v[0] != MAGIC:
+        raise PayloadError(f"bad magic {v[0]!r}")
+    if v[1] != VERSION:
+        raise PayloadError(f"unsupported payload version {v[1]}")
+    order = v[2]
+    if order not in (1, 2, 3):
+        raise PayloadError(f"bad derivative order {order}")
+    needed = 7 + 6 + 3 * (order - 1)
+    fin = math.isfinite
+    if not (fin(v[6]) and all(map(fin, v[7:needed])) and all(map(fin, v[19:26]))):
+        raise PayloadError("non-finite values in a state payload")
+    return v[4], v[5], order, v[3], v[6], v[7:]

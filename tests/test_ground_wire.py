@@ -63,3 +63,50 @@ def test_fast_actuator_frame_is_pymavlink_pack(key):
         b.seq = (b.seq + 1) % 256  # as pymavlink's send() does after pack()
         assert fast == ref
     assert a.seq == 3
+
+
+def test_buffered_run_statistics_equal_a_direct_computation():
+    """The ground folds its per-step statistics in every few hundred steps: the result is
+    the one of taking every step at once, also across a neighbour-set change."""
+    import math
+
+    from ground.service import FIVE_DEG, _RunStats
+
+    rng = np.random.default_rng(3)
+    n, steps = 3, 700
+    st = _RunStats(n)
+    t = np.arange(steps) * 0.004
+    X = rng.normal(size=(steps, n, 13))
+    ROT = rng.uniform(0, 4, size=(steps, n, 4))
+    SAT = (rng.uniform(size=(steps, n)) < 0.01).astype(int)
+    GUARD = (rng.uniform(size=(steps, n)) < 0.02).astype(float)
+    ATT = np.linspace(0.5, 0.0, steps)[:, None] + rng.uniform(0, 0.01, size=(steps, n))
+    NB = rng.normal(scale=20, size=(steps, 4, 3))
+    use_a = np.array([[False, True, True, True], [True, False, True, True],
+                      [True, True, False, True]])
+    use_b = use_a.copy()
+    use_b[:, 3] = False  # aircraft 4 dropped half way
+    ids = np.array([1, 2, 3, 4])
+    for k in range(steps):
+        use = use_a if k < 400 else use_b
+        st.push((0, 1, 2), [1, 2, 3], t[k], X[k], ROT[k], SAT[k], GUARD[k], ATT[k], NB[k],
+                use, ids)
+    st.flush()
+    np.testing.assert_array_equal(st.sat_steps, SAT.sum(axis=0))
+    np.testing.assert_array_equal(st.guard_steps, (GUARD > 0).sum(axis=0))
+    np.testing.assert_allclose(st.max_rate, np.linalg.norm(X[:, :, 10:13], axis=2).max(0))
+    for i in range(n):
+        hit = np.flatnonzero(SAT[:, i])
+        assert st.sat_last[i] == (t[hit[-1]] if len(hit) else -math.inf)
+        assert st.under5[i] == t[np.flatnonzero(ATT[:, i] < FIVE_DEG)[0]]
+    assert (st.rot_min, st.rot_max) == (ROT.min(), ROT.max())
+    best = (math.inf,)
+    for k in range(steps):
+        use = use_a if k < 400 else use_b
+        for i in range(n):
+            for j in np.flatnonzero(use[i]):
+                d = float(np.linalg.norm(NB[k, j] - X[k, i, 0:3]))
+                if d < best[0]:
+                    best = (d, i + 1, int(ids[j]), float(t[k]))
+    assert st.seen[1:] == best[1:]
+    assert st.seen[0] == pytest.approx(best[0], rel=1e-12)

@@ -6,8 +6,6 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from protocol.zenoh_schema import (
     PAYLOAD_SIZE,
@@ -15,7 +13,7 @@ from protocol.zenoh_schema import (
     StateSample,
     aircraft_id_of,
     alive_key,
-    decode_states,
+    decode_fields,
     state_key,
     status_key,
 )
@@ -66,37 +64,12 @@ def test_nan_acceleration_is_fine_when_not_claimed():
     assert StateSample.decode(s.encode()).order == 1
 
 
-def _accepts(payload: bytes) -> bool:
-    try:
-        StateSample.decode(payload)
-    except PayloadError:
-        return False
-    return True
-
-
-_MUTATION = st.tuples(st.integers(0, PAYLOAD_SIZE - 1), st.integers(0, 255))
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.integers(1, 3), st.lists(_MUTATION, max_size=3),
-                          st.integers(-2, 2)), min_size=1, max_size=8))
-def test_batch_decoding_accepts_what_the_sample_decoder_accepts(cases):
-    """The ground's lockstep path decodes many samples at once with numpy: it must keep
-    and refuse exactly the payloads :meth:`StateSample.decode` keeps and refuses, with the
-    same numbers."""
-    payloads = []
-    for order, flips, cut in cases:
-        b = bytearray(_sample(order).encode())
-        for pos, val in flips:
-            b[pos] = val
-        payloads.append(bytes(b[:cut]) if cut < 0 else bytes(b) + bytes(cut))
-    rec, ok = decode_states(payloads)
-    assert ok.tolist() == [_accepts(p) for p in payloads]
-    for r, p in zip(rec[ok], [p for p, k in zip(payloads, ok, strict=True) if k], strict=True):
-        t = StateSample.decode(p)
-        assert (int(r["aircraft_id"]), int(r["sequence"]), int(r["order"])) == (
-            t.aircraft_id, t.sequence, t.order)
-        np.testing.assert_array_equal(r["data"], t.data)
+def test_decode_fields_are_the_payload_numbers():
+    """The ground's lockstep path takes the fields without building a sample."""
+    s = _sample(order=2)
+    aid, seq, order, flags, t, floats = decode_fields(s.encode())
+    assert (aid, seq, order, flags, t) == (4, 12345, 2, 1, 49.38)
+    assert floats == struct.unpack("<4sHBBIQd19d", s.encode())[7:]
 
 
 def test_keys():
