@@ -60,6 +60,61 @@ def max_difference_to_in_process(out: Path, scenario: str) -> float:
     return float(np.max(np.linalg.norm(ref.positions() - d.positions(), axis=-1)))
 
 
+_SLEEPER = """
+import select, socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+p = select.poll()
+p.register(s.fileno(), select.POLLIN)
+while True:
+    p.poll()
+    try:
+        while True:
+            if s.recv(2048, socket.MSG_DONTWAIT) == b"q":
+                sys.exit(0)
+    except BlockingIOError:
+        pass
+"""
+
+
+def wakeup_cost(n: int = 5000) -> dict:
+    """What one datagram costs its sender when the receiving process sleeps in poll() (it
+    must be woken: in lockstep every command and every telemetry message does that) and
+    when it is already awake (back-to-back datagrams), in microseconds (median)."""
+    import socket
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", _SLEEPER], stdout=subprocess.PIPE,
+                             text=True)
+    try:
+        port = int(child.stdout.readline())
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        buf = bytes(60)
+        asleep, awake = [], []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            s.sendto(buf, ("127.0.0.1", port))
+            asleep.append(time.perf_counter() - t0)
+            t1 = time.perf_counter()
+            s.sendto(buf, ("127.0.0.1", port))
+            awake.append(time.perf_counter() - t1)
+            end = time.perf_counter() + 300e-6  # let it fall asleep again
+            while time.perf_counter() < end:
+                pass
+        s.sendto(b"q", ("127.0.0.1", port))
+        s.close()
+    finally:
+        try:
+            child.wait(5)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+    return {"send_to_sleeping_process_us": float(np.median(asleep) * 1e6),
+            "send_to_awake_process_us": float(np.median(awake) * 1e6)}
+
+
 def bench_run(quick: bool = False) -> dict:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -80,4 +135,17 @@ def bench_run(quick: bool = False) -> dict:
               f"{r['airframes_cpu_s']:>13.1f} {r['zenoh_samples_per_step']:>10.1f}")
     print(f"paper: max position difference to the in-process fixed-step run over "
           f"{rows[0]['sim_s']:.0f} s: {rows[0]['max_position_difference_to_in_process_m']:.3g} m")
-    return {"rows": rows}
+    wake = wakeup_cost(500 if quick else 5000)
+    print(f"one UDP datagram on loopback costs its sender "
+          f"{wake['send_to_sleeping_process_us']:.1f} us when the receiver sleeps in poll(), "
+          f"{wake['send_to_awake_process_us']:.1f} us when it is awake (median); a lockstep "
+          f"step wakes every airframe and the ground")
+    for r in rows:
+        steps = r["sim_s"] * 250.0
+        r["ground_cpu_ms_per_step"] = 1e3 * r["ground_cpu_s"] / steps
+        r["airframes_cpu_ms_per_step"] = 1e3 * r["airframes_cpu_s"] / steps
+        print(f"{r['case']}: CPU per control step (start-up included): ground "
+              f"{r['ground_cpu_ms_per_step']:.2f} ms, airframes "
+              f"{r['airframes_cpu_ms_per_step']:.2f} ms; wall {1e3 * r['loop_wall_s'] / steps:.2f}"
+              f" ms")
+    return {"rows": rows, "wakeup": wake}
