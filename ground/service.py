@@ -199,8 +199,6 @@ class Agent:
         self.acc: np.ndarray | None = None
         self.jerk: np.ndarray | None = None
         self.round = 0  # 1: order-1 published, 2: order-2 published, 3: order-3 published
-        self.active: list[int] = []
-        self.neighbour_order: list[int] = []
         self.last_command = None
         self.last_rotors = np.zeros(4)
         self.last_sat = 0
