@@ -234,11 +234,21 @@ class Agent:
     def controls_message(self, rotors: np.ndarray) -> bytes:
         """The HIL_ACTUATOR_CONTROLS frame answering the current step (rotor k -> channel
         k - 1, PX4's convention and the airframe's default motor map)."""
-        lo = -1.0 if self.reversible else 0.0
-        ctl = [min(1.0, max(lo, float(rotors[k]) / self.f_max)) for k in range(4)]
-        return pm.hil_actuator_controls_frame(self.link.mav, self.time_usec, ctl,
+        return self.controls_frame(_normalised(rotors[None, :], np.array([self.f_max]),
+                                               np.array([self.reversible]))[0].tolist())
+
+    def controls_frame(self, controls: list[float]) -> bytes:
+        """The frame of normalised controls (:func:`_normalised`)."""
+        return pm.hil_actuator_controls_frame(self.link.mav, self.time_usec, controls,
                                               pm.MODE_ARMED if self.armed else 0,
                                               pm.FLAG_LOCKSTEP)
+
+
+def _normalised(rotors: np.ndarray, f_max: np.ndarray, reversible: np.ndarray) -> np.ndarray:
+    """Rotor thrusts (m, 4) in N as HIL_ACTUATOR_CONTROLS values: f / f_max in [-1, 1]
+    (reversible rotors) or [0, 1]."""
+    lo = np.where(reversible, -1.0, 0.0)[:, None]
+    return np.minimum(1.0, np.maximum(lo, rotors / f_max[:, None]))
 
 
 def _sample_from(agent: Agent, order: int) -> bytes:
@@ -275,6 +285,7 @@ class GroundService:
                        for i in self.instances]
         self.by_id = {a.aircraft_id: a for a in self.agents}
         self.by_fd = {a.link.fileno(): a for a in self.agents}
+        self._fds = [a.link.fileno() for a in self.agents] + [self.bus.fileno()]
         # lockstep: step -> (samples' payload floats (N, 19) by aircraft id - 1, orders (N,))
         self.tables: dict[int, tuple[np.ndarray, list[int]]] = {}
         self.batch: BatchControl | None = None
@@ -332,7 +343,7 @@ class GroundService:
         self.bus.close()
 
     def _poll(self, timeout: float) -> None:
-        fds = [a.link.fileno() for a in self.agents] + [self.bus.fileno()]
+        fds = self._fds
         self._drain_bus()  # first: in real time the newest neighbour data counts
         try:
             ready, _, _ = select.select(fds, [], [], timeout)
@@ -408,6 +419,8 @@ class GroundService:
         self.batch = BatchControl([a.control for a in self.agents], len(self.all_ids))
         self._local_offsets = self.offsets[[a.instance for a in self.agents]]
         self._ids = np.array(self.all_ids, dtype=np.int64)
+        self._f_max = np.array([a.f_max for a in self.agents])
+        self._reversible = np.array([a.reversible for a in self.agents])
         for a in self.agents:
             # The agent needs ODOMETRY only; the other streams stay on for other links (GCS).
             for msg_id in QUIET_STREAMS:
@@ -620,21 +633,27 @@ class GroundService:
                 if not all(have[j] >= 3 for j in self._need):
                     return
                 rotors, sat = bc.command(self._X, T, self._use, self._eta, self._ref_y)
+                rotors = np.where(np.isfinite(rotors).all(axis=1)[:, None], rotors, 0.0)
+                ctl = _normalised(rotors, self._f_max, self._reversible).tolist()
                 for i, a in enumerate(agents):
-                    self._send_command(a, rotors[i].copy(), int(sat[i]))
-                self._record(agents, self._X, np.array([a.last_rotors for a in agents]), sat,
+                    self._send_command(a, rotors[i], int(sat[i]), a.controls_frame(ctl[i]))
+                self._record(agents, self._X, rotors, sat,
                              bc.s1, bc.diag, T[:, 0:3], self._use, self._ids)
                 self.lock_round = 0
                 for k in [k for k in self.tables if k <= self.lock_step]:
                     del self.tables[k]
                 return
 
-    def _send_command(self, agent: Agent, rotors: np.ndarray, sat: int) -> None:
-        if not np.all(np.isfinite(rotors)):
-            rotors = np.zeros(4)  # never command NaN; the airframe would drop it anyway
+    def _send_command(self, agent: Agent, rotors: np.ndarray, sat: int,
+                      frame: bytes | None = None) -> None:
+        """Send the step's command (``frame``: already made for ``rotors``)."""
+        if frame is None:
+            if not np.all(np.isfinite(rotors)):
+                rotors = np.zeros(4)  # never command NaN; the airframe would drop it anyway
+            frame = agent.controls_message(rotors)
         agent.last_rotors = rotors
         agent.last_sat = sat
-        agent.last_command = agent.controls_message(rotors)
+        agent.last_command = frame
         agent.link.send(agent.last_command)
         agent.link.stats.commands_tx += 1
         agent.round = 4

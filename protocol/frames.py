@@ -137,24 +137,18 @@ def state_from_odometry(pos_ned, q_ned_frd, vel_frd, rates_frd) -> np.ndarray:
     Scalar code (it runs for every aircraft at every control step on the ground side); the
     inverse of :func:`state_to_mavlink` up to the quaternion's normalisation.
     """
-    a, b, c, d = (float(v) for v in q_ned_frd)
+    a, b, c, d = q_ned_frd
     w, x, y, z = S * (a + d), S * (b + c), S * (b - c), S * (a - d)  # quat_ned_to_paper
     n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w * n, x * n, y * n, z * n
-    u, v_, wz = float(vel_frd[0]), -float(vel_frd[1]), -float(vel_frd[2])  # FRD -> FLU
-    out = np.empty(13)
-    out[0] = float(pos_ned[1])
-    out[1] = float(pos_ned[0])
-    out[2] = -float(pos_ned[2])
+    u, v_, wz = vel_frd[0], -vel_frd[1], -vel_frd[2]  # FRD -> FLU
     # earth velocity = R1(q) v_body
-    out[3] = (w * w + x * x - y * y - z * z) * u + 2 * (x * y - w * z) * v_ \
-        + 2 * (x * z + w * y) * wz
-    out[4] = 2 * (x * y + w * z) * u + (w * w - x * x + y * y - z * z) * v_ \
-        + 2 * (y * z - w * x) * wz
-    out[5] = 2 * (x * z - w * y) * u + 2 * (y * z + w * x) * v_ \
-        + (w * w - x * x - y * y + z * z) * wz
-    out[6], out[7], out[8], out[9] = w, x, y, z
-    out[10] = float(rates_frd[0])
-    out[11] = -float(rates_frd[1])
-    out[12] = -float(rates_frd[2])
-    return out
+    return np.array((
+        pos_ned[1], pos_ned[0], -pos_ned[2],
+        (w * w + x * x - y * y - z * z) * u + 2 * (x * y - w * z) * v_
+        + 2 * (x * z + w * y) * wz,
+        2 * (x * y + w * z) * u + (w * w - x * x + y * y - z * z) * v_
+        + 2 * (y * z - w * x) * wz,
+        2 * (x * z - w * y) * u + 2 * (y * z + w * x) * v_
+        + (w * w - x * x - y * y + z * z) * wz,
+        w, x, y, z, rates_frd[0], -rates_frd[1], -rates_frd[2]), dtype=float)
