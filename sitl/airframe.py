@@ -1048,10 +1048,14 @@ class Airframe:
             if self.started and not self.lockstep:
                 nxt = min(nxt, self.rt_next)
             wait = nxt - time.monotonic()
-            if wait > 0.002:
+            if self.lockstep:
+                # nothing to pace: wake on the next command at once (a blind sleep before a
+                # wall-clock duty would hold the whole swarm's step up)
+                self._drain(max(0.0, wait))
+            elif wait > 0.002:
                 self._drain(wait - 0.0015)
             elif wait > 0:
-                time.sleep(wait)
+                time.sleep(wait)  # real-time pacing: poll()'s milliseconds are too coarse
                 self._drain(0)
             else:
                 self._drain(0)
