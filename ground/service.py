@@ -228,6 +228,7 @@ class Agent:
             p.get("QS_GRAVITY", self.scenario.g), self.scenario.gains,
             controller=self.controller_name, flyable=self.flyable_gains)
         self.ctrl_rate = p.get("QS_CTRL_RATE", self.scenario.control_rate_hz)
+        self.period_us = int(round(1e6 / self.ctrl_rate))  # the airframe's step, as it rounds
         self.f_max = f_max
         self.reversible = reversible
 
@@ -285,6 +286,7 @@ class GroundService:
                        for i in self.instances]
         self.by_id = {a.aircraft_id: a for a in self.agents}
         self.by_fd = {a.link.fileno(): a for a in self.agents}
+        self._row = {a.instance: r for r, a in enumerate(self.agents)}
         self._fds = [a.link.fileno() for a in self.agents] + [self.bus.fileno()]
         # lockstep: step -> (samples' payload floats (N, 19) by aircraft id - 1, orders (N,))
         self.tables: dict[int, tuple[np.ndarray, list[int]]] = {}
@@ -302,9 +304,9 @@ class GroundService:
         self.complete_rows: list[tuple[float, dict]] = []
         self.latency_us: list[float] = []
         self.stats = _RunStats(len(self.all_ids))
-        self._ref_t = math.nan
         self._nbs_cache: dict = {}
         self._use_cache: dict = {}
+        self._ref_cache: dict = {}
         self.offsets = np.asarray(scenario.reference.offsets_m, dtype=float)
         self.progress = Progress(self.duration, f"ground {scenario.name}", progress)
         self._last_hb = 0.0
@@ -542,15 +544,8 @@ class GroundService:
 
     def _reference(self, agent: Agent) -> tuple[np.ndarray, np.ndarray]:
         """The agent's own reference (eta_id and 4 derivatives, psi_id and 2) at its time."""
-        t = agent.time_s
-        if self._ref_t != t:
-            ref = self.model.reference
-            self._ref_t = t
-            self._ref_c = ref.centre.derivatives(t)
-            self._ref_y = ref.yaw.derivatives(t)
-        eta = self._ref_c.copy()
-        eta[0] += self.offsets[agent.instance]
-        return eta, self._ref_y
+        eta, psi = self._references_at(agent.time_s)
+        return eta[self._row[agent.instance]], psi
 
     def _neighbours(self, agent: Agent) -> list[int]:
         """Every other aircraft of the swarm still present, ascending ids (the order the
@@ -567,14 +562,7 @@ class GroundService:
         """Own states (n, 13), references (n, 5, 3) and the neighbour mask (n, N) of this
         process's agents at the current step."""
         X = np.array([a.state for a in self.agents])
-        t = self.agents[0].time_s
-        if self._ref_t != t:
-            ref = self.model.reference
-            self._ref_t = t
-            self._ref_c = ref.centre.derivatives(t)
-            self._ref_y = ref.yaw.derivatives(t)
-        eta = np.repeat(self._ref_c[None], len(self.agents), axis=0)
-        eta[:, 0] += self._local_offsets
+        eta, self._ref_y = self._references_at(self.agents[0].time_s)
         key = frozenset(self.dropped)
         use = self._use_cache.get(key)
         if use is None:
@@ -582,6 +570,20 @@ class GroundService:
                 [[j != a.aircraft_id and j not in self.dropped for j in self.all_ids]
                  for a in self.agents])
         return X, eta, use
+
+    def _references_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The agents' references (n, 5, 3) and the yaw reference jet (3,) at time t; the
+        next step's are made while its telemetry is awaited (off the critical path)."""
+        got = self._ref_cache.get(t)
+        if got is None:
+            ref = self.model.reference
+            eta = np.repeat(ref.centre.derivatives(t)[None], len(self.agents), axis=0)
+            eta[:, 0] += self._local_offsets
+            got = (eta, ref.yaw.derivatives(t))
+            if len(self._ref_cache) > 4:
+                self._ref_cache.clear()
+            self._ref_cache[t] = got
+        return got
 
     def _advance_lockstep(self) -> None:
         """Take this process's agents through the rounds of their step (module docstring)
@@ -640,6 +642,8 @@ class GroundService:
                 self._record(agents, self._X, rotors, sat,
                              bc.s1, bc.diag, T[:, 0:3], self._use, self._ids)
                 self.lock_round = 0
+                a0 = agents[0]
+                self._references_at((a0.time_usec + a0.period_us) * 1e-6)
                 for k in [k for k in self.tables if k <= self.lock_step]:
                     del self.tables[k]
                 return
