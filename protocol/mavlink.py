@@ -508,6 +508,7 @@ _ODO_LEN = _ODO_CLS.unpacker.size
 _HIL_CLS = M.MAVLink_hil_actuator_controls_message
 _HIL_ID = M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 _HIL_PACK = struct.Struct("<QQ16fB")
+_HIL_EXTRA = _HIL_CLS.crc_extra
 assert _HIL_PACK.size == _HIL_CLS.unpacker.size
 
 
@@ -545,6 +546,24 @@ def fast_odometry(data: bytes) -> Odometry | None:
     o.q = v[4:8]
     o.vx, o.vy, o.vz, o.rollspeed, o.pitchspeed, o.yawspeed = v[8:14]
     return o
+
+
+def fast_hil_actuator_controls(data: bytes) -> tuple | None:
+    """The fields of an unsigned MAVLink 2 datagram holding exactly one valid
+    HIL_ACTUATOR_CONTROLS (``(time_usec, flags, 16 controls, mode)``, wire order), decoded
+    without pymavlink or :func:`scan_frames`; None for anything else (the airframe's
+    per-step message; the caller then takes the full path)."""
+    if len(data) < 12 or data[0] != _V2 or data[2] != 0:
+        return None
+    plen = data[1]
+    if len(data) != 12 + plen or (data[7] | (data[8] << 8) | (data[9] << 16)) != _HIL_ID:
+        return None
+    if _crc(data[1:10 + plen], _HIL_EXTRA) != data[10 + plen] | (data[11 + plen] << 8):
+        return None
+    payload = data[10:10 + plen]
+    if plen < _HIL_PACK.size:
+        payload = payload + bytes(_HIL_PACK.size - plen)
+    return _HIL_PACK.unpack_from(payload)
 
 
 def hil_actuator_controls_frame(mav, time_usec: int, controls: Sequence[float], mode: int,

@@ -642,6 +642,13 @@ class Airframe:
     # ----------------------------------------------------------------------------------
 
     def on_datagram(self, link: Link, data: bytes, addr) -> None:
+        if self.key is None:
+            t = pm.fast_hil_actuator_controls(data)  # the per-step command, quickly
+            if t is not None:
+                link.add_peer(addr, time.monotonic())
+                if self.on_actuators(t):
+                    self.count("QS_RX_OK")
+                return
         for item in pm.scan_frames(data):
             kind = item[0]
             if kind != "ok":
@@ -712,7 +719,11 @@ class Airframe:
                 c[0], c[1], c[2], c[3] = thrusts
             else:
                 lo, hi = self.fmin, self.fmax
-                c[0], c[1], c[2], c[3] = (min(hi, max(lo, f)) for f in thrusts)
+                f0, f1, f2, f3 = thrusts
+                c[0] = min(hi, max(lo, f0))
+                c[1] = min(hi, max(lo, f1))
+                c[2] = min(hi, max(lo, f2))
+                c[3] = min(hi, max(lo, f3))
         else:
             c[:] = 0.0
         self._start_clock()

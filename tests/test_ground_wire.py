@@ -52,6 +52,23 @@ def test_fast_odometry_refuses_anything_else(mutate):
     assert pm.fast_odometry(hb) is None
 
 
+@pytest.mark.parametrize("controls", [[0.25, 0.5, 0.75, 1.0], [0.0] * 4, [-1.0, 0.0, 0.3, 0.0]])
+def test_fast_actuator_decode_is_what_pymavlink_decodes(controls):
+    """The airframe's per-step fast path reads what the full parser reads, and refuses
+    anything else (the full path then counts it)."""
+    mav = _mav(255, 190)
+    frame = pm.hil_actuator_controls_frame(mav, 123456, controls, pm.MODE_ARMED,
+                                           pm.FLAG_LOCKSTEP)
+    t = pm.fast_hil_actuator_controls(frame)
+    m = _mav(1, 1).parse_char(bytearray(frame))
+    assert t == (m.time_usec, m.flags, *m.controls, m.mode)
+    for bad in (frame[:-1], frame + b"\x00", frame[:14] + bytes([frame[14] ^ 1]) + frame[15:],
+                pm.hil_actuator_controls_frame(_mav(255, 190, bytes(range(32))), 1, controls,
+                                               0, 0),
+                M.MAVLink_heartbeat_message(2, 0, 0, 0, 3, 3).pack(_mav())):
+        assert pm.fast_hil_actuator_controls(bad) is None
+
+
 @pytest.mark.parametrize("key", [None, bytes(range(32))])
 def test_fast_actuator_frame_is_pymavlink_pack(key):
     a, b = _mav(255, 190, key), _mav(255, 190, key)
