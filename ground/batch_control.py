@@ -22,6 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ground.agent_control import _unit  # the per-agent normalisation, bit for bit
 from ground.controller import (
     DIAG_SIZE,
     S1_F,
@@ -34,12 +35,6 @@ from ground.controller import (
 from ground.flyable import allocate_thrust_priority, flyable_stage2
 
 _JIT = {"cache": True}
-
-
-@njit(**_JIT)
-def _unit(q: np.ndarray) -> np.ndarray:
-    # the per-agent normalisation (agent_control._unit), bit for bit
-    return q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
 
 
 @njit(**_JIT)

@@ -170,26 +170,8 @@ class SwarmBus:
         Samples of aircraft whose agents run in this process come back through the session
         like any other: agents learn of each other only over Zenoh.
         """
-        try:
-            while os.read(self._r, 4096):
-                pass
-        except BlockingIOError:
-            pass
-        out = []
-        recv = self._sub.try_recv
-        while True:
-            sample = recv()
-            if sample is None:
-                return out
-            try:
-                s = StateSample.decode(sample.payload.to_bytes())
-                if aircraft_id_of(sample.key_expr) != s.aircraft_id:
-                    raise PayloadError("key and payload name different aircraft")
-            except (PayloadError, ValueError):
-                self.samples_bad += 1
-                continue
-            self.samples_rx += 1
-            out.append(s)
+        self.clear_wake()
+        return [StateSample.from_fields(f) for f in self.drain_fields()]
 
     def clear_wake(self) -> None:
         """Empty the wake-up pipe (after select reported it)."""

@@ -136,7 +136,12 @@ class StateSample:
 
     @classmethod
     def decode(cls, payload: bytes) -> StateSample:
-        aid, seq, order, flags, t, floats = decode_fields(payload)
+        return cls.from_fields(decode_fields(payload))
+
+    @classmethod
+    def from_fields(cls, fields: tuple) -> StateSample:
+        """The sample of :func:`decode_fields`' tuple."""
+        aid, seq, order, flags, t, floats = fields
         d = np.array(floats, dtype=float)  # one array; the fields are views of it
         return cls(aircraft_id=aid, sequence=seq, time_s=t, position_m=d[0:3],
                    velocity_m_s=d[3:6], acceleration_m_s2=d[6:9], jerk_m_s3=d[9:12],
