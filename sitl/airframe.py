@@ -88,6 +88,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import select
 import signal
 import socket
@@ -213,6 +214,7 @@ class AirframeConfig:
     signing_key: bytes | None = None
     report_s: float = STATUS_REPORT_S
     spin_us: float = 0.0
+    sched: str = "auto"
     label: str = ""
 
 
@@ -338,6 +340,7 @@ class Airframe:
         self.cfg = cfg
         self.sysid, self.compid = cfg.sysid, cfg.compid
         self.lockstep = cfg.lockstep
+        self.sched = "normal"  # the CPU scheduling policy in force (set_scheduling)
         self.key = cfg.signing_key
         self.links: list[Link] = []
         self._set_rates(cfg.control_rate_hz, cfg.physics_rate_hz)
@@ -456,7 +459,8 @@ class Airframe:
             key = "local" if link.name == "offboard" else "gcs_local"
             rkey = "remote" if link.name == "offboard" else "gcs_remote"
             parts += [f"{key}={h}:{p}", f"{rkey}={peer}"]
-        parts += [f"lockstep={int(self.lockstep)}", f"signing={int(self.key is not None)}"]
+        parts += [f"lockstep={int(self.lockstep)}", f"signing={int(self.key is not None)}",
+                  f"sched={self.sched}"]
         return " ".join(parts)
 
     # ----------------------------------------------------------------------------------
@@ -1122,6 +1126,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spin-us", type=float, default=0.0,
                    help="lockstep: busy-poll this long for the next command after each step "
                         "(lower latency, more CPU; 0: always block)")
+    p.add_argument("--sched", choices=SCHED_CHOICES, default="auto",
+                   help="CPU scheduling policy (Linux): auto = batch in lockstep, normal in "
+                        "real time (see set_scheduling)")
     p.add_argument("--report-s", type=float, default=STATUS_REPORT_S,
                    help="period of the dropped-input STATUSTEXT")
     g = p.add_argument_group("explicit parameters (override the scenario's)")
@@ -1205,6 +1212,7 @@ def config_from_args(a: argparse.Namespace) -> AirframeConfig:
         signing_key=key,
         report_s=a.report_s,
         spin_us=a.spin_us,
+        sched=a.sched,
         label=f"{s.name}[{idx + 1}]",
     )
     return cfg
@@ -1225,10 +1233,40 @@ def _setup_logging(quiet: bool, log_file: str | None) -> None:
         log.addHandler(fh)
 
 
+SCHED_CHOICES = ("auto", "batch", "normal")
+
+
+def set_scheduling(policy: str, lockstep: bool) -> str:
+    """Put this process under the CPU scheduling ``policy`` ("auto": "batch" in lockstep,
+    "normal" in real time); the policy in force ("normal" where it cannot be set).
+
+    A lockstep airframe has no wall-clock duty, and the ground sends its command to every
+    airframe of the swarm in a row: a woken SCHED_NORMAL airframe preempts the ground
+    between those sends and holds the whole swarm's step up, a SCHED_BATCH one does not
+    preempt on wake-up (it takes the idle core or waits until the ground blocks). Real-time
+    pacing needs prompt wake-ups, so it keeps the normal policy. Unprivileged on Linux.
+    """
+    if policy not in SCHED_CHOICES:
+        raise ValueError(f"scheduling policy {policy!r}: not one of {', '.join(SCHED_CHOICES)}")
+    if policy == "auto":
+        policy = "batch" if lockstep else "normal"
+    setter = getattr(os, "sched_setscheduler", None)
+    if setter is None:
+        return "normal"
+    want = os.SCHED_BATCH if policy == "batch" else os.SCHED_OTHER
+    try:
+        setter(0, want, os.sched_param(0))
+    except OSError as exc:
+        log.warning("scheduling policy %s not set: %s", policy, exc)
+        return "normal" if os.sched_getscheduler(0) == os.SCHED_OTHER else "other"
+    return policy
+
+
 def run(cfg: AirframeConfig) -> int:
     """Open the sockets, print the ready line, run until SIGINT/SIGTERM."""
     af = Airframe(cfg)
     af.open()
+    af.sched = set_scheduling(cfg.sched, cfg.lockstep)
 
     def stop(signum, frame):
         raise _Shutdown()
@@ -1274,4 +1312,4 @@ if __name__ == "__main__":  # pragma: no cover
 
 
 __all__ = ["Airframe", "AirframeConfig", "Link", "advance", "add_arguments", "config_from_args",
-           "run", "run_from_args", "main"]
+           "run", "run_from_args", "main", "set_scheduling"]

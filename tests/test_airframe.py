@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -449,3 +450,23 @@ def test_cli_port_scheme_and_arguments():
     cfg = config_from_args(args)
     assert (cfg.local_port, cfg.remote_port, cfg.lockstep) == (45005, 40005, False)
     assert cfg.initial_state[2] > 0 and not cfg.reversible  # paper: realistic rotors
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="no sched_getscheduler")
+def test_scheduling_policy_batch_in_lockstep_normal_in_real_time(airframe_factory):
+    """A lockstep airframe must not preempt the ground between its command sends."""
+    from sitl.airframe import set_scheduling
+
+    lock = airframe_factory()
+    rt = airframe_factory("--realtime")
+    forced = airframe_factory("--sched", "normal")
+    assert lock.ready["sched"] == "batch"
+    assert os.sched_getscheduler(lock.proc.pid) == os.SCHED_BATCH
+    assert rt.ready["sched"] == "normal"
+    assert os.sched_getscheduler(rt.proc.pid) == os.SCHED_OTHER
+    assert forced.ready["sched"] == "normal"
+    assert os.sched_getscheduler(forced.proc.pid) == os.SCHED_OTHER
+    # and answers as ever under it (the lockstep tests all fly batch airframes)
+    assert lock.client.arm().result == M.MAV_RESULT_ACCEPTED
+    with pytest.raises(ValueError, match="'fifo'"):
+        set_scheduling("fifo", True)
