@@ -55,6 +55,49 @@ def _gather(table: np.ndarray, use_row: np.ndarray, c0: int) -> np.ndarray:
 
 
 @njit(**_JIT)
+def round_masks(use: np.ndarray, chi: np.ndarray, b: float) -> tuple[np.ndarray, np.ndarray]:
+    """After pass 1: which aircraft's derivative samples some local agent reads (a column
+    of ``use & (chi < b)`` with any pair active), and which local agents publish theirs
+    (a row with any pair near activity: chi is symmetric, but its two evaluations can
+    differ in the last bits). ``(need (N,) bool, publish (n,) bool)``."""
+    n, m = use.shape
+    need = np.zeros(m, dtype=np.bool_)
+    publish = np.zeros(n, dtype=np.bool_)
+    tol = b + 1e-9 * (abs(b) + 1.0)
+    for i in range(n):
+        for j in range(m):
+            if use[i, j]:
+                c = chi[i, j]
+                if c < b:
+                    need[j] = True
+                if c < tol:
+                    publish[i] = True
+    return need, publish
+
+
+@njit(**_JIT)
+def normalised_controls(rotors: np.ndarray, f_max: np.ndarray,
+                        reversible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotor thrusts (m, 4) in N as HIL_ACTUATOR_CONTROLS values, f / f_max clipped to
+    [-1, 1] (reversible rotors) or [0, 1]. A row with a non-finite thrust becomes zero
+    thrust (never command NaN; the airframe would drop it anyway).
+    ``(controls (m, 4), the thrusts commanded (m, 4))``, both new arrays."""
+    out = np.empty_like(rotors)
+    sent = rotors.copy()
+    for i in range(rotors.shape[0]):
+        finite = True
+        for k in range(rotors.shape[1]):
+            if not math.isfinite(rotors[i, k]):
+                finite = False
+        lo = -1.0 if reversible[i] else 0.0
+        for k in range(rotors.shape[1]):
+            if not finite:
+                sent[i, k] = 0.0
+            out[i, k] = min(1.0, max(lo, sent[i, k] / f_max[i]))
+    return out, sent
+
+
+@njit(**_JIT)
 def batch_pass(order: int, X: np.ndarray, acc: np.ndarray, table: np.ndarray,
                use: np.ndarray, eta_d: np.ndarray, psi_d: np.ndarray, mass: np.ndarray,
                g: np.ndarray, f_cap: np.ndarray, chi_floor: np.ndarray, K: np.ndarray,

@@ -66,7 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from ground.agent_control import AircraftControl
-from ground.batch_control import BatchControl
+from ground.batch_control import BatchControl, normalised_controls, round_masks
 from ground.controller import D_ATT_ERR, S1_GUARD
 from ground.log import log_columns
 from ground.zenoh_bus import SwarmBus, ZenohOptions, add_zenoh_arguments
@@ -235,21 +235,15 @@ class Agent:
     def controls_message(self, rotors: np.ndarray) -> bytes:
         """The HIL_ACTUATOR_CONTROLS frame answering the current step (rotor k -> channel
         k - 1, PX4's convention and the airframe's default motor map)."""
-        return self.controls_frame(_normalised(rotors[None, :], np.array([self.f_max]),
-                                               np.array([self.reversible]))[0].tolist())
+        ctl, _ = normalised_controls(rotors[None, :], np.array([self.f_max]),
+                                     np.array([self.reversible]))
+        return self.controls_frame(ctl[0].tolist())
 
     def controls_frame(self, controls: list[float]) -> bytes:
-        """The frame of normalised controls (:func:`_normalised`)."""
+        """The frame of normalised controls (:func:`ground.batch_control.normalised_controls`)."""
         return pm.hil_actuator_controls_frame(self.link.mav, self.time_usec, controls,
                                               pm.MODE_ARMED if self.armed else 0,
                                               pm.FLAG_LOCKSTEP)
-
-
-def _normalised(rotors: np.ndarray, f_max: np.ndarray, reversible: np.ndarray) -> np.ndarray:
-    """Rotor thrusts (m, 4) in N as HIL_ACTUATOR_CONTROLS values: f / f_max in [-1, 1]
-    (reversible rotors) or [0, 1]."""
-    lo = np.where(reversible, -1.0, 0.0)[:, None]
-    return np.minimum(1.0, np.maximum(lo, rotors / f_max[:, None]))
 
 
 def _sample_from(agent: Agent, order: int) -> bytes:
@@ -293,6 +287,7 @@ class GroundService:
         self.batch: BatchControl | None = None
         self.lock_round = 0  # of this process's agents: 0 waiting for telemetry, 1..3 rounds
         self.lock_step = -1
+        self._n_round1 = 0  # telemetry arrivals since the last step began (a cheap gate)
         self.latest: dict[int, tuple[StateSample, float]] = {}  # real time: newest per id
         self.dropped: set[int] = set()
         self.departures: list[dict] = []
@@ -504,6 +499,7 @@ class GroundService:
             self._command_realtime(agent)
             return
         agent.round = 1
+        self._n_round1 += 1
         self.bus.publish(_sample_from(agent, 1), agent.aircraft_id)
 
     def _drain_bus(self) -> int:
@@ -558,18 +554,18 @@ class GroundService:
             self._nbs_cache[key] = nbs
         return nbs
 
-    def _lockstep_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Own states (n, 13), references (n, 5, 3) and the neighbour mask (n, N) of this
-        process's agents at the current step."""
+    def _lockstep_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[int]]:
+        """Own states (n, 13), references (n, 5, 3), the neighbour mask (n, N) of this
+        process's agents at the current step and the aircraft whose samples they read."""
         X = np.array([a.state for a in self.agents])
         eta, self._ref_y = self._references_at(self.agents[0].time_s)
         key = frozenset(self.dropped)
-        use = self._use_cache.get(key)
-        if use is None:
-            use = self._use_cache[key] = np.array(
-                [[j != a.aircraft_id and j not in self.dropped for j in self.all_ids]
-                 for a in self.agents])
-        return X, eta, use
+        got = self._use_cache.get(key)
+        if got is None:
+            use = np.array([[j != a.aircraft_id and j not in self.dropped for j in self.all_ids]
+                            for a in self.agents])
+            got = self._use_cache[key] = (use, np.flatnonzero(use.any(axis=0)).tolist())
+        return X, eta, got[0], got[1]
 
     def _references_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The agents' references (n, 5, 3) and the yaw reference jet (3,) at time t; the
@@ -592,13 +588,15 @@ class GroundService:
         agents = self.agents
         while True:
             if self.lock_round == 0:
+                if self._n_round1 < len(agents):
+                    return  # waiting for telemetry from every airframe
                 k = agents[0].step
                 if any(a.round != 1 or a.step != k or a.done for a in agents):
-                    return  # waiting for telemetry of the same step from every airframe
+                    return  # ... of the same step
                 self.lock_step = k
                 self.lock_round = 1
-                self._X, self._eta, self._use = self._lockstep_arrays()
-                self._need = np.flatnonzero(self._use.any(axis=0)).tolist()
+                self._n_round1 = 0
+                self._X, self._eta, self._use, self._need = self._lockstep_arrays()
             tab = self.tables.get(self.lock_step)
             if tab is None:
                 return
@@ -608,13 +606,11 @@ class GroundService:
                 if not all(have[j] >= 1 for j in self._need):
                     return
                 acc = bc.pass_acceleration(self._X, T, self._use, self._eta, self._ref_y)
-                chi = bc.chi
-                b = bc.b
-                self._active = self._use & (chi < b)
-                self._need = np.flatnonzero(self._active.any(axis=0)).tolist()
-                # Publish the derivative rounds when some neighbour may need them: chi is
-                # symmetric, but its two evaluations can differ in the last bits.
-                self._publish = (self._use & (chi < b + 1e-9 * (abs(b) + 1.0))).any(axis=1)
+                # The derivative rounds: what some agent here reads, what some neighbour
+                # may read.
+                need, publish = round_masks(self._use, bc.chi, bc.b)
+                self._need = np.flatnonzero(need).tolist()
+                self._publish = publish.tolist()
                 for i, a in enumerate(agents):
                     a.acc = acc[i]
                     a.round = 2
@@ -635,8 +631,8 @@ class GroundService:
                 if not all(have[j] >= 3 for j in self._need):
                     return
                 rotors, sat = bc.command(self._X, T, self._use, self._eta, self._ref_y)
-                rotors = np.where(np.isfinite(rotors).all(axis=1)[:, None], rotors, 0.0)
-                ctl = _normalised(rotors, self._f_max, self._reversible).tolist()
+                ctl, rotors = normalised_controls(rotors, self._f_max, self._reversible)
+                ctl = ctl.tolist()
                 for i, a in enumerate(agents):
                     self._send_command(a, rotors[i], int(sat[i]), a.controls_frame(ctl[i]))
                 self._record(agents, self._X, rotors, sat,

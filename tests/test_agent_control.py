@@ -160,3 +160,33 @@ def test_batched_passes_leave_dropped_neighbours_out():
                          X[nb, 3:6], eta_d[5], psi_d[5])
     np.testing.assert_array_equal(chi[1, nb], ag.chi)
     assert np.isinf(chi[:, 2]).all()
+
+
+def test_round_masks_and_normalised_controls_are_the_array_expressions():
+    """The compiled helpers of the lockstep rounds against the numpy they replace."""
+    from ground.batch_control import normalised_controls, round_masks
+
+    rng = np.random.default_rng(3)
+    b = 2.5
+    for _ in range(50):
+        use = rng.random((4, 7)) < 0.7
+        chi = rng.uniform(0.0, 5.0, (4, 7))
+        chi[0, 1] = b  # exactly at the range: inactive, but published
+        chi[1, 2] = np.nextafter(b, 0.0)
+        need, publish = round_masks(use, chi, b)
+        np.testing.assert_array_equal(need, (use & (chi < b)).any(axis=0))
+        np.testing.assert_array_equal(publish,
+                                      (use & (chi < b + 1e-9 * (abs(b) + 1.0))).any(axis=1))
+    rotors = rng.uniform(-6.0, 6.0, (5, 4))
+    rotors[1, 2] = np.nan
+    rotors[3, 0] = np.inf
+    f_max = rng.uniform(2.0, 5.0, 5)
+    reversible = np.array([True, False, True, False, False])
+    before = rotors.copy()
+    ctl, sent = normalised_controls(rotors, f_max, reversible)
+    np.testing.assert_array_equal(rotors, before)  # not changed in place
+    want_sent = np.where(np.isfinite(rotors).all(axis=1)[:, None], rotors, 0.0)
+    lo = np.where(reversible, -1.0, 0.0)[:, None]
+    np.testing.assert_array_equal(sent, want_sent)
+    np.testing.assert_array_equal(ctl, np.minimum(1.0, np.maximum(lo, want_sent / f_max[:, None])))
+    assert (sent[[1, 3]] == 0.0).all() and ctl[1].tolist() == [0.0] * 4
