@@ -288,6 +288,7 @@ class GroundService:
         self.lock_round = 0  # of this process's agents: 0 waiting for telemetry, 1..3 rounds
         self.lock_step = -1
         self._n_round1 = 0  # telemetry arrivals since the last step began (a cheap gate)
+        self._deferred: tuple | None = None  # the last commanded step's bookkeeping
         self.latest: dict[int, tuple[StateSample, float]] = {}  # real time: newest per id
         self.dropped: set[int] = set()
         self.departures: list[dict] = []
@@ -343,7 +344,10 @@ class GroundService:
         fds = self._fds
         self._drain_bus()  # first: in real time the newest neighbour data counts
         try:
-            ready, _, _ = select.select(fds, [], [], timeout)
+            ready, _, _ = select.select(fds, [], [], 0.0 if self._deferred else timeout)
+            if not ready and self._deferred is not None:
+                self._finish_step()  # nothing is waiting: the last step's bookkeeping
+                ready, _, _ = select.select(fds, [], [], timeout)
         except InterruptedError:
             ready = []
         now = time.monotonic()
@@ -462,6 +466,7 @@ class GroundService:
                     if not self._drain_bus():
                         break
             self._status()
+        self._finish_step()
 
     def _status(self) -> None:
         now = time.monotonic()
@@ -593,6 +598,7 @@ class GroundService:
                 k = agents[0].step
                 if any(a.round != 1 or a.step != k or a.done for a in agents):
                     return  # ... of the same step
+                self._finish_step()
                 self.lock_step = k
                 self.lock_round = 1
                 self._n_round1 = 0
@@ -633,31 +639,54 @@ class GroundService:
                 rotors, sat = bc.command(self._X, T, self._use, self._eta, self._ref_y)
                 ctl, rotors = normalised_controls(rotors, self._f_max, self._reversible)
                 ctl = ctl.tolist()
+                frames = [a.controls_frame(ctl[i]) for i, a in enumerate(agents)]
+                # Back to back: every airframe can start its step before any bookkeeping.
+                t_sent = []
+                for a, f in zip(agents, frames, strict=True):
+                    a.link.send(f)
+                    t_sent.append(time.perf_counter())
                 for i, a in enumerate(agents):
-                    self._send_command(a, rotors[i], int(sat[i]), a.controls_frame(ctl[i]))
-                self._record(agents, self._X, rotors, sat,
-                             bc.s1, bc.diag, T[:, 0:3], self._use, self._ids)
+                    self._commanded(a, rotors[i], int(sat[i]), frames[i], t_sent[i])
                 self.lock_round = 0
-                a0 = agents[0]
-                self._references_at((a0.time_usec + a0.period_us) * 1e-6)
-                for k in [k for k in self.tables if k <= self.lock_step]:
-                    del self.tables[k]
+                # The records wait until nothing else does (the first telemetry of the next
+                # step is often in already); at the latest, before the next step's passes
+                # overwrite the batch's work rows.
+                self._deferred = (agents[0].time_usec, self.lock_step, self._X, rotors, T,
+                                  self._use)
                 return
 
-    def _send_command(self, agent: Agent, rotors: np.ndarray, sat: int,
-                      frame: bytes | None = None) -> None:
-        """Send the step's command (``frame``: already made for ``rotors``)."""
-        if frame is None:
-            if not np.all(np.isfinite(rotors)):
-                rotors = np.zeros(4)  # never command NaN; the airframe would drop it anyway
-            frame = agent.controls_message(rotors)
+    def _finish_step(self) -> None:
+        """The commanded lockstep step's records, the next step's references and the
+        step's sample tables freed (deferred from :meth:`_advance_lockstep`)."""
+        if self._deferred is None:
+            return
+        t_us, step, X, rotors, T, use = self._deferred
+        self._deferred = None
+        bc = self.batch
+        self._record(self.agents, t_us * 1e-6, step, X, rotors, bc.sat, bc.s1, bc.diag,
+                     T[:, 0:3], use, self._ids)
+        self._references_at((t_us + self.agents[0].period_us) * 1e-6)
+        for k in [k for k in self.tables if k <= self.lock_step]:
+            del self.tables[k]
+
+    def _send_command(self, agent: Agent, rotors: np.ndarray, sat: int) -> None:
+        """Send the step's command."""
+        if not np.all(np.isfinite(rotors)):
+            rotors = np.zeros(4)  # never command NaN; the airframe would drop it anyway
+        frame = agent.controls_message(rotors)
+        agent.link.send(frame)
+        self._commanded(agent, rotors, sat, frame, time.perf_counter())
+
+    def _commanded(self, agent: Agent, rotors: np.ndarray, sat: int, frame: bytes,
+                   t_sent: float) -> None:
+        """Book the command ``frame`` (thrusts ``rotors``) sent to the agent's airframe at
+        ``t_sent`` (perf_counter)."""
         agent.last_rotors = rotors
         agent.last_sat = sat
         agent.last_command = frame
-        agent.link.send(agent.last_command)
         agent.link.stats.commands_tx += 1
         agent.round = 4
-        self.latency_us.append((time.perf_counter() - agent.t_rx) * 1e6)
+        self.latency_us.append((t_sent - agent.t_rx) * 1e6)
         if agent.time_s >= self.duration - 1e-9:
             agent.done = True
 
@@ -696,36 +725,37 @@ class GroundService:
         rotors, sat = c.command(X[0:3], X[3:6], X[6:10], X[10:13], agent.acc, agent.jerk, P,
                                 V, A, Jk, agent.eta_d, agent.psi_d)
         self._send_command(agent, rotors, sat)
-        self._record([agent], X[None, :], agent.last_rotors[None, :], np.array([sat]),
+        self._record([agent], agent.time_s, agent.step, X[None, :], agent.last_rotors[None, :],
+                     np.array([sat]),
                      c.s1[None, :], c.diag[None, :], P, np.ones((1, len(P)), dtype=bool),
                      np.array(ids, dtype=np.int64))
         self.bus.publish(_sample_from(agent, 3), agent.aircraft_id)
         agent.round = 0
 
     # -- records ------------------------------------------------------------------------
-    def _record(self, agents: list[Agent], X: np.ndarray, rotors: np.ndarray,
-                sat: np.ndarray, S1: np.ndarray, DIAG: np.ndarray, nb_p: np.ndarray,
-                use: np.ndarray, nb_ids: np.ndarray) -> None:
-        """Statistics and log rows of the given agents' commands at one step: own states
+    def _record(self, agents: list[Agent], t: float, step: int, X: np.ndarray,
+                rotors: np.ndarray, sat: np.ndarray, S1: np.ndarray, DIAG: np.ndarray,
+                nb_p: np.ndarray, use: np.ndarray, nb_ids: np.ndarray) -> None:
+        """Statistics and log rows of the given agents' commands at one step (time t, control
+        step ``step``; the agents may have moved on since): own states
         X (m, 13), rotors (m, 4), sat (m,), stage-1 rows S1 and diagnostics DIAG; the
         neighbour positions they used are ``nb_p[use[i]]`` (ids ``nb_ids``). Buffered:
         the statistics are folded in every few hundred steps and the log rows are made
         after the run, off the lockstep's critical path."""
-        t = agents[0].time_s
         self.stats.push(tuple(a.instance for a in agents), [a.aircraft_id for a in agents],
                         t, X, rotors, sat, S1[:, S1_GUARD], DIAG[:, D_ATT_ERR], nb_p, use,
                         nb_ids)
         if not self.logging:
             return
+        if step % self.out_every:
+            return
+        slot = self.pending_rows.setdefault(step, {})
         for i, a in enumerate(agents):
-            if a.step % self.out_every:
-                continue
-            slot = self.pending_rows.setdefault(a.step, {})
             slot[a.instance] = (X[i].copy(), S1[i].copy(), DIAG[i].copy(), rotors[i].copy(),
                                 sat[i])
-            if len(slot) == len(self.all_ids):
-                self.complete_rows.append((a.time_s, slot))
-                del self.pending_rows[a.step]
+        if len(slot) == len(self.all_ids):
+            self.complete_rows.append((t, slot))
+            del self.pending_rows[step]
 
     def _make_rows(self) -> None:
         """The log rows of the run (after it)."""
