@@ -170,6 +170,9 @@ def advance(X, motor, cmd, P, frozen, nsub):
     return False
 
 
+_yield = getattr(os, "sched_yield", lambda: time.sleep(0))
+
+
 class _Shutdown(Exception):
     pass
 
@@ -460,7 +463,7 @@ class Airframe:
             rkey = "remote" if link.name == "offboard" else "gcs_remote"
             parts += [f"{key}={h}:{p}", f"{rkey}={peer}"]
         parts += [f"lockstep={int(self.lockstep)}", f"signing={int(self.key is not None)}",
-                  f"sched={self.sched}"]
+                  f"sched={self.sched}", f"spin_us={self.spin_s * 1e6:g}"]
         return " ".join(parts)
 
     # ----------------------------------------------------------------------------------
@@ -1028,13 +1031,16 @@ class Airframe:
                     break
                 got = True
         if got and self.spin_s > 0.0 and self.lockstep:
-            # lockstep: the next command usually follows within ~100 us; polling for it
-            # briefly skips the sleep/wake-up of a blocking wait (costs CPU while spinning)
+            # lockstep: polling for the next command skips the wake-up of a blocking wait,
+            # for us and for the ground's send (tens of us each on a VM); yielding between
+            # polls hands the CPU to any process that has work (costs CPU while spinning)
             link = self.links[0]
             end = time.perf_counter() + self.spin_s
             while time.perf_counter() < end:
                 if self._read(link):
                     end = time.perf_counter() + self.spin_s
+                else:
+                    _yield()
 
     def run(self) -> None:
         self._next_report = time.monotonic() + self.cfg.report_s
@@ -1124,8 +1130,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--imu-noise", type=_floats(2), default=None, metavar="ACC_STD,GYRO_STD")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--spin-us", type=float, default=0.0,
-                   help="lockstep: busy-poll this long for the next command after each step "
-                        "(lower latency, more CPU; 0: always block)")
+                   help="lockstep: busy-poll (yielding the CPU) this long for the next command "
+                        "after each step (faster lockstep, CPU kept busy; 0: always block)")
     p.add_argument("--sched", choices=SCHED_CHOICES, default="auto",
                    help="CPU scheduling policy (Linux): auto = batch in lockstep, normal in "
                         "real time (see set_scheduling)")
@@ -1153,6 +1159,8 @@ def config_from_args(a: argparse.Namespace) -> AirframeConfig:
     from ground.scenario import load_scenario
     from sitl.quaternion import quat_from_euler
 
+    if not (math.isfinite(a.spin_us) and a.spin_us >= 0.0):
+        raise ValueError(f"--spin-us {a.spin_us}: need a finite number >= 0")
     s = load_scenario(a.scenario)
     # aircraft I + 1 of the scenario; a one-aircraft scenario serves every instance
     idx = (a.aircraft - 1) if a.aircraft is not None else (
