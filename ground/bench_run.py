@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.launcher import Launcher
+from ground.launcher import DEFAULT_SPIN_US, Launcher
 from ground.log import Log, read_log
 from ground.scenario import load_scenario
 from ground.simulate import run_fixed_step
@@ -28,11 +28,12 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def run_case(scenario: str, duration: float | None, out: Path) -> dict:
+def run_case(scenario: str, duration: float | None, out: Path,
+             spin_us: float = DEFAULT_SPIN_US) -> dict:
     s = load_scenario(scenario)
     cpu0 = _children_cpu()
     t0 = time.perf_counter()
-    la = Launcher(scenario, s.n_aircraft, out, duration=duration, quiet=True)
+    la = Launcher(scenario, s.n_aircraft, out, duration=duration, quiet=True, spin_us=spin_us)
     la.start()
     rc = la.wait()
     rep = la.report()
@@ -43,7 +44,8 @@ def run_case(scenario: str, duration: float | None, out: Path) -> dict:
     summ = json.loads((out / "summary.json").read_text())
     sim = summ["duration_s"]
     return {
-        "case": f"{scenario}, lockstep, N={s.n_aircraft}", "n_aircraft": s.n_aircraft,
+        "case": f"{scenario}, lockstep, N={s.n_aircraft}" + ("" if spin_us else ", no spin"),
+        "n_aircraft": s.n_aircraft, "spin_us": spin_us,
         "sim_s": sim, "loop_wall_s": summ["loop_wall_s"], "total_wall_s": wall,
         "sim_s_per_wall_s": sim / summ["loop_wall_s"],
         "latency_median_us": summ["command_latency_us"]["median"],
@@ -124,12 +126,14 @@ def bench_run(quick: bool = False) -> dict:
         row["max_position_difference_to_in_process_m"] = max_difference_to_in_process(
             out, "paper")
         rows.append(row)
+        # the same run with every process blocking for its datagrams (--spin-us 0)
+        rows.append(run_case("paper", paper_dur, Path(tmp) / "paper-block", spin_us=0.0))
         for n in (12, 24):
             rows.append(run_case(f"sphere-{n}", 3.0 if quick else 20.0, Path(tmp) / f"s{n}"))
-    print(f"{'case':<32} {'sim s':>7} {'loop s':>7} {'sim/wall':>9} {'lat med':>8} "
+    print(f"{'case':<41} {'sim s':>7} {'loop s':>7} {'sim/wall':>9} {'lat med':>8} "
           f"{'lat p99':>8} {'ground cpu':>10} {'airframes cpu':>13} {'zenoh/step':>10}")
     for r in rows:
-        print(f"{r['case']:<32} {r['sim_s']:>7.1f} {r['loop_wall_s']:>7.1f} "
+        print(f"{r['case']:<41} {r['sim_s']:>7.1f} {r['loop_wall_s']:>7.1f} "
               f"{r['sim_s_per_wall_s']:>9.2f} {r['latency_median_us']:>7.0f}u "
               f"{r['latency_p99_us']:>7.0f}u {r['ground_cpu_s']:>10.1f} "
               f"{r['airframes_cpu_s']:>13.1f} {r['zenoh_samples_per_step']:>10.1f}")

@@ -309,6 +309,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one UDP port scheme for all instances (protocol.ports)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="stop everything after S wall seconds")
+    p.add_argument("--spin-us", type=float, default=None, metavar="US",
+                   help="lockstep: every process busy-polls (yielding the CPU) this long for "
+                        "its next datagram before blocking (default 2000; 0: always block, "
+                        "for a machine you share)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     from ground.router import add_router_arguments
 

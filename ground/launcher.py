@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import math
 import os
 import signal
 import socket
@@ -22,6 +23,11 @@ import time
 from pathlib import Path
 
 PR_SET_PDEATHSIG = 1
+#: lockstep: how long every process busy-polls (yielding the CPU) for its next datagram
+#: before it blocks. A blocking wait costs a wake-up per datagram (tens of microseconds on a
+#: VM, for the sender and the sleeper), which is most of a lockstep step; spinning trades
+#: that for CPUs kept busy while the swarm runs. ``--spin-us 0`` always blocks.
+DEFAULT_SPIN_US = 2000.0
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
@@ -43,7 +49,8 @@ class Launcher:
                  quiet: bool = False, swarm: str = "default", base_port: int | None = None,
                  zenoh_listen: str | None = None, timeout_s: float | None = None,
                  extra_ground: list[str] | None = None,
-                 extra_airframe: list[str] | None = None) -> None:
+                 extra_airframe: list[str] | None = None,
+                 spin_us: float = DEFAULT_SPIN_US) -> None:
         self.scenario_arg = scenario_arg
         self.n = n_aircraft
         self.out_dir = Path(out_dir)
@@ -56,6 +63,9 @@ class Launcher:
         self.timeout_s = timeout_s
         self.extra_ground = extra_ground or []
         self.extra_airframe = extra_airframe or []
+        if not (math.isfinite(spin_us) and spin_us >= 0.0):
+            raise ValueError(f"spin_us must be a finite number >= 0, got {spin_us}")
+        self.spin_us = 0.0 if realtime else float(spin_us)
         self.children: dict[str, subprocess.Popen] = {}
         self.reason: str | None = None
 
@@ -75,12 +85,16 @@ class Launcher:
                     "--quiet", *bp, *self.extra_airframe]
             if self.realtime:
                 args.append("--realtime")
+            elif self.spin_us:
+                args += ["--spin-us", repr(self.spin_us)]
             self._spawn(f"airframe-{i}", args, logs / f"airframe-{i}.log")
         g = ["ground.service", "--scenario", self.scenario_arg, "--out", str(self.out_dir),
              "--swarm", self.swarm, "--zenoh-listen", self.zenoh_listen, "--bind", "127.0.0.1",
              *bp, *self.extra_ground]
         if self.realtime:
             g.append("--realtime")
+        elif self.spin_us:
+            g += ["--spin-us", repr(self.spin_us)]
         if self.duration is not None:
             g += ["--duration", str(self.duration)]
         if self.quiet:
@@ -132,7 +146,7 @@ class Launcher:
     def report(self) -> dict:
         rep = {"reason": self.reason, "completed": self.reason is None,
                "exit_codes": {n: p.returncode for n, p in self.children.items()},
-               "zenoh_endpoint": self.zenoh_listen}
+               "zenoh_endpoint": self.zenoh_listen, "spin_us": self.spin_us}
         tmp = self.out_dir / "run.json.partial"
         tmp.write_text(json.dumps(rep, indent=2) + "\n")
         os.replace(tmp, self.out_dir / "run.json")
@@ -147,9 +161,14 @@ def main_run(args) -> int:
     from ground.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
-    launcher = Launcher(args.scenario, scenario.n_aircraft, args.out, realtime=args.realtime,
-                        duration=args.duration, quiet=args.quiet, swarm=args.swarm,
-                        base_port=args.base_port, timeout_s=args.timeout)
+    try:
+        launcher = Launcher(args.scenario, scenario.n_aircraft, args.out,
+                            realtime=args.realtime, duration=args.duration, quiet=args.quiet,
+                            swarm=args.swarm, base_port=args.base_port, timeout_s=args.timeout,
+                            spin_us=DEFAULT_SPIN_US if args.spin_us is None else args.spin_us)
+    except ValueError as exc:
+        print(f"quadswarm run: {exc}", file=sys.stderr)
+        return 2
     launcher.start()
     rc = launcher.wait()
     rep = launcher.report()

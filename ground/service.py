@@ -102,6 +102,9 @@ class LinkStats:
     airframe: dict = field(default_factory=dict)
 
 
+_yield = getattr(os, "sched_yield", lambda: time.sleep(0))
+
+
 class MavlinkLink:
     """The ground side of one airframe's MAVLink 2 link on UDP."""
 
@@ -261,7 +264,8 @@ class GroundService:
                  port_plan: ports.PortPlan = ports.DEFAULT_PORTS, key: bytes | None = None,
                  duration_s: float | None = None, out_dir: Path | None = None,
                  progress: bool | None = None, neighbour_timeout_s: float = 0.5,
-                 controller: str | None = None, startup_timeout_s: float = 30.0) -> None:
+                 controller: str | None = None, startup_timeout_s: float = 30.0,
+                 spin_us: float = 0.0) -> None:
         from ground.simulate import Progress, SwarmModel
 
         self.scenario = scenario
@@ -289,6 +293,8 @@ class GroundService:
         self.lock_step = -1
         self._n_round1 = 0  # telemetry arrivals since the last step began (a cheap gate)
         self._deferred: tuple | None = None  # the last commanded step's bookkeeping
+        self.spin_s = 0.0 if realtime else spin_us * 1e-6
+        self._spin_until = 0.0  # lockstep: poll without blocking until then
         self.latest: dict[int, tuple[StateSample, float]] = {}  # real time: newest per id
         self.dropped: set[int] = set()
         self.departures: list[dict] = []
@@ -457,7 +463,11 @@ class GroundService:
         while not self._stopping and not all(a.done for a in self.agents):
             # Samples from other processes arrive in Zenoh's FIFO without waking select:
             # poll briefly while the agents wait for them.
-            self._poll(0.0002 if self.lock_round else 0.05)
+            if not self.lock_round and time.perf_counter() < self._spin_until:
+                self._poll(0.0)  # spinning for the step's telemetry (spin_us)
+                _yield()
+            else:
+                self._poll(0.0002 if self.lock_round else 0.05)
             if not self.realtime:
                 # A round's own samples come back through the session at once: go on with
                 # them before waiting on the sockets again.
@@ -505,6 +515,7 @@ class GroundService:
             return
         agent.round = 1
         self._n_round1 += 1
+        self._spin_until = agent.t_rx + self.spin_s
         self.bus.publish(_sample_from(agent, 1), agent.aircraft_id)
 
     def _drain_bus(self) -> int:
@@ -647,6 +658,7 @@ class GroundService:
                     t_sent.append(time.perf_counter())
                 for i, a in enumerate(agents):
                     self._commanded(a, rotors[i], int(sat[i]), frames[i], t_sent[i])
+                self._spin_until = t_sent[-1] + self.spin_s
                 self.lock_round = 0
                 # The records wait until nothing else does (the first telemetry of the next
                 # step is often in already); at the latest, before the next step's passes
@@ -824,6 +836,7 @@ class GroundService:
                "min_separation_seen_pair": [self.stats.seen[1], self.stats.seen[2]],
                "min_separation_seen_time_s": self.stats.seen[3],
                "mode": "distributed-realtime" if self.realtime else "distributed-lockstep",
+               "spin_us": self.spin_s * 1e6,
                "completed": all(a.done for a in self.agents) and self.stop_reason is None}
         if self.logging and self.rows:
             R = np.array(self.rows)
@@ -983,6 +996,9 @@ def add_ground_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key-file", default=env(pm.SIGNING_KEY_FILE_ENV))
     p.add_argument("--neighbour-timeout", type=float, default=0.5, metavar="S")
     p.add_argument("--startup-timeout", type=float, default=60.0, metavar="S")
+    p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+                   help="lockstep: busy-poll (yielding the CPU) this long for telemetry after "
+                        "each command and arrival (faster lockstep, CPU kept busy; 0: block)")
     p.add_argument("--quiet", action="store_true")
     add_zenoh_arguments(p)
 
@@ -992,6 +1008,10 @@ def main_ground(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING,
                         format="%(asctime)s ground %(levelname)s %(message)s")
+    if not (math.isfinite(args.spin_us) and args.spin_us >= 0.0):
+        print(f"quadswarm ground: --spin-us {args.spin_us}: need a finite number >= 0",
+              file=sys.stderr)
+        return 2
     scenario = load_scenario(args.scenario)
     instances = args.aircraft if args.aircraft else list(range(scenario.n_aircraft))
     bad = [i for i in instances if not 0 <= i < scenario.n_aircraft]
@@ -1007,7 +1027,7 @@ def main_ground(args: argparse.Namespace) -> int:
                         duration_s=args.duration, out_dir=args.out,
                         progress=False if args.quiet else None,
                         neighbour_timeout_s=args.neighbour_timeout, controller=args.controller,
-                        startup_timeout_s=args.startup_timeout)
+                        startup_timeout_s=args.startup_timeout, spin_us=args.spin_us)
     try:
         summary = svc.run()
     except LinkError as exc:

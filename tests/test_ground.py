@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from ground.launcher import DEFAULT_SPIN_US
 from ground.log import Log, read_log
 from ground.scenario import load_scenario
 from ground.simulate import run_fixed_step
@@ -151,17 +152,26 @@ def _compare_with_in_process(out: Path) -> float:
     return float(np.max(np.linalg.norm(ref.positions() - d.positions(), axis=-1)))
 
 
-def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path):
+@pytest.mark.parametrize("spin", [None, "0"], ids=["spinning", "blocking"])
+def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path, spin):
     """Acceptance 1 on a CI horizon (the full 180 s is `quadswarm bench run`): the
-    distributed lockstep run equals the in-process fixed-step run up to the float32 wire."""
+    distributed lockstep run equals the in-process fixed-step run up to the float32 wire,
+    whether the processes busy-poll for their datagrams (the default) or block."""
     out = tmp_path / "run"
     base = _free_base(6)
     proc = subprocess.run([PY, "-m", "ground.cli", "run", "--scenario", "paper", "--out",
                            str(out), "--duration", "6", "--base-port", str(base), "--quiet",
-                           "--timeout", "400"], capture_output=True, text=True, timeout=500)
+                           "--timeout", "400", *([] if spin is None else ["--spin-us", spin])],
+                          capture_output=True, text=True, timeout=500)
     assert proc.returncode == 0, proc.stderr + proc.stdout
     s = json.loads((out / "summary.json").read_text())
     assert s["mode"] == "distributed-lockstep" and s["completed"] is True
+    want_spin = DEFAULT_SPIN_US if spin is None else 0.0
+    assert s["spin_us"] == want_spin
+    assert json.loads((out / "run.json").read_text())["spin_us"] == want_spin
+    for i in range(6):  # the airframes were given the same setting (their ready lines)
+        ready = (out / "logs" / f"airframe-{i}.log").read_text()
+        assert f"lockstep=1 signing=0 sched=batch spin_us={want_spin:g}" in ready
     assert s["duration_s"] == pytest.approx(6.0)
     assert _compare_with_in_process(out) <= 0.01
     link = s["link_statistics"]
@@ -175,6 +185,20 @@ def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path):
     run = json.loads((out / "run.json").read_text())
     assert run["completed"] and set(run["exit_codes"].values()) == {0}
     assert not _ours_running(str(base))
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf"])
+def test_quadswarm_run_refuses_a_bad_spin(tmp_path, value):
+    proc = subprocess.run([PY, "-m", "ground.cli", "run", "--scenario", "paper", "--out",
+                           str(tmp_path / "run"), "--spin-us", value, "--quiet"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "spin_us must be a finite number >= 0" in proc.stderr
+    assert not (tmp_path / "run" / "logs").exists()  # nothing was started
+    for module, prog in (("sitl.airframe", "airframe"), ("ground.service", "ground")):
+        p = subprocess.run([PY, "-m", module, "--scenario", "paper", "--spin-us", value],
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 2 and f"quadswarm {prog}: --spin-us" in p.stderr, p.stderr
 
 
 def test_outside_zenoh_subscriber_decodes_live_states(swarm, tmp_path):
