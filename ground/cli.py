@@ -149,7 +149,7 @@ def apply_overrides(scenario, args: argparse.Namespace):
     """The scenario with the command line's fixed-step overrides, re-checked."""
     import dataclasses
 
-    from ground.scenario import check_scenario, with_overrides
+    from ground.scenario.loader import check_scenario, with_overrides
 
     changes: dict = {}
     if args.controller:
@@ -173,9 +173,9 @@ def apply_overrides(scenario, args: argparse.Namespace):
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
-    from ground.outputs import write_outputs
-    from ground.scenario import load_scenario
-    from ground.simulate import run_exact, run_fixed_step
+    from ground.output.write import write_outputs
+    from ground.scenario.loader import load_scenario
+    from ground.sim.simulate import run_exact, run_fixed_step
 
     scenario = apply_overrides(load_scenario(args.scenario), args)
     progress = False if args.quiet else None
@@ -192,9 +192,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from ground.outputs import write_summary
-    from ground.scenario import load_scenario
-    from ground.studies import sweep
+    from ground.output.write import write_summary
+    from ground.scenario.loader import load_scenario
+    from ground.sim.studies import sweep
 
     scenario = apply_overrides(load_scenario(args.scenario), args)
     rep = sweep(scenario, args.seeds, args.out, jobs=args.jobs, duration_s=args.duration,
@@ -204,9 +204,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_degrade(args: argparse.Namespace) -> int:
-    from ground.outputs import write_summary
-    from ground.scenario import load_scenario
-    from ground.studies import degrade
+    from ground.output.write import write_summary
+    from ground.scenario.loader import load_scenario
+    from ground.sim.studies import degrade
 
     rows = degrade(load_scenario(args.scenario), args.out, jobs=args.jobs,
                    duration_s=args.duration)
@@ -239,7 +239,7 @@ def _headline(s: dict) -> str:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from ground.plots import redraw
+    from ground.output.plots import redraw
 
     for p in redraw(args.dir):
         print(p)
@@ -247,12 +247,12 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from ground.bench import bench_sim
+    from ground.bench.sim import bench_sim
 
     if args.what == "sim":
         report = bench_sim(quick=args.quick)
     elif args.what == "run":
-        from ground.bench_run import bench_run
+        from ground.bench.run import bench_run
 
         report = bench_run(quick=args.quick)
     elif args.what == "airframe":
@@ -291,11 +291,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("what", choices=["sim", "airframe", "run"])
     p.add_argument("--quick", action="store_true", help="short horizons (smoke test)")
     p.add_argument("--json", type=Path, default=None, help="also write the report as JSON")
-    from sitl.airframe import add_arguments as _airframe_arguments
+    from sitl.vehicle.airframe import add_arguments as _airframe_arguments
 
     p = sub.add_parser("airframe", help="one simulated quadrotor as a MAVLink 2 vehicle on UDP")
     _airframe_arguments(p)
-    from ground.service import add_ground_arguments
+    from ground.service.service import add_ground_arguments
 
     p = sub.add_parser("ground", help="the ground coordination service (agents over Zenoh)")
     add_ground_arguments(p)
@@ -314,7 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "its next datagram before blocking (default 2000; 0: always block, "
                         "for a machine you share)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    from ground.router import add_router_arguments
+    from ground.ops.router import add_router_arguments
 
     p = sub.add_parser("router", help="a Zenoh router (zenoh-python) from a JSON5 config")
     add_router_arguments(p)
@@ -322,7 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("health", help="exit 0 if the airframe on a port answers a heartbeat")
     add_health_arguments(p)
-    from ground.compose import add_compose_arguments
+    from ground.ops.compose import add_compose_arguments
 
     p = sub.add_parser("compose", help="write the docker-compose file of a scenario's swarm")
     add_compose_arguments(p)
@@ -336,25 +336,25 @@ ENV_COMMANDS = ("airframe", "ground", "run", "router", "health")
 
 
 def _cmd_airframe(args: argparse.Namespace) -> int:
-    from sitl.airframe import run_from_args
+    from sitl.vehicle.airframe import run_from_args
 
     return run_from_args(args)
 
 
 def _cmd_ground(args: argparse.Namespace) -> int:
-    from ground.service import main_ground
+    from ground.service.service import main_ground
 
     return main_ground(args)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from ground.launcher import main_run
+    from ground.ops.launcher import main_run
 
     return main_run(args)
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
-    from ground.router import main_router
+    from ground.ops.router import main_router
 
     return main_router(args)
 
@@ -366,7 +366,7 @@ def _cmd_health(args: argparse.Namespace) -> int:
 
 
 def _cmd_compose(args: argparse.Namespace) -> int:
-    from ground.compose import main_compose
+    from ground.ops.compose import main_compose
 
     return main_compose(args)
 
@@ -390,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return main_health(_health_parser().parse_args(argv[1:]))
     args = build_parser().parse_args(argv)
-    from ground.scenario import ScenarioError
+    from ground.scenario.loader import ScenarioError
 
     try:
         handler = {"sim": _cmd_sim, "plot": _cmd_plot, "bench": _cmd_bench,

@@ -2,7 +2,8 @@
 
 ``airframe_factory``
     ``start(*args, scenario="hover", realtime=False, key=None, client_key=<key>, env=None)``
-    starts ``python -m sitl.airframe`` on a free port of 127.0.0.1 with its telemetry going to
+    starts ``python -m sitl.vehicle.airframe`` on a free port of 127.0.0.1 with its telemetry
+    going to
     a fresh :class:`MavClient` socket (also on a free port), waits for its ready line and
     returns an :class:`AirframeProcess` (``.client``, ``.addr``, ``.sysid``, ``.stop()``).
     Every process it started is stopped (SIGTERM, then SIGKILL) at the end of the test.
@@ -285,7 +286,7 @@ def start_airframe(*args: str, scenario: str = "hover", realtime: bool = False,
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-    cmd = [sys.executable, "-m", "sitl.airframe", "--scenario", scenario,
+    cmd = [sys.executable, "-m", "sitl.vehicle.airframe", "--scenario", scenario,
            "--bind-host", "127.0.0.1", "--local-port", "0",
            "--remote-port", str(sock.getsockname()[1]), *args]
     if realtime:

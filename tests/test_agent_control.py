@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ground import controller as C
-from ground.agent_control import AircraftControl
-from ground.flyable import FlyableGains, flyable_swarm_control
-from ground.scenario import load_scenario
-from ground.simulate import FlyableController, SwarmModel, run_fixed_step
+from ground.control import exact as C
+from ground.control.agent import AircraftControl
+from ground.control.flyable import FlyableGains, flyable_swarm_control
+from ground.scenario.loader import load_scenario
+from ground.sim.simulate import FlyableController, SwarmModel, run_fixed_step
 
 
 def _agents(s, controller):
@@ -89,7 +89,7 @@ def test_pass_one_reports_chi_as_stage_1_evaluates_it():
 
 
 def _state_from_row(s, row):
-    from ground.log import log_columns
+    from ground.output.log import log_columns
 
     cols = {c: k for k, c in enumerate(log_columns(s.n_aircraft))}
     X = np.empty((s.n_aircraft, 13))
@@ -102,7 +102,7 @@ def _state_from_row(s, row):
 
 def _batched(agents, local, X, eta_d, psi_d, dropped=()):
     """The batch passes of the agents ``local`` with every aircraft's sample in a table."""
-    from ground.batch_control import BatchControl
+    from ground.control.batch import BatchControl
 
     n = len(agents)
     bc = BatchControl([agents[i] for i in local], n)
@@ -164,7 +164,7 @@ def test_batched_passes_leave_dropped_neighbours_out():
 
 def test_round_masks_and_normalised_controls_are_the_array_expressions():
     """The compiled helpers of the lockstep rounds against the numpy they replace."""
-    from ground.batch_control import normalised_controls, round_masks
+    from ground.control.batch import normalised_controls, round_masks
 
     rng = np.random.default_rng(3)
     b = 2.5

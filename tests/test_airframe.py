@@ -17,8 +17,8 @@ import pytest
 from protocol import frames as fr
 from protocol import mavlink as pm
 from protocol.mavlink import M
+from sitl.model.quaternion import R1, quat_from_euler
 from sitl.pytest_plugin import payload, step_messages
-from sitl.quaternion import R1, quat_from_euler
 
 G = 9.81
 MASS = 0.5
@@ -390,7 +390,7 @@ def test_pymavlink_mavutil_gcs_style_client_on_px4_ports(tmp_path):
         pytest.skip("PX4 SITL ports of instance 7 are in use")
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + inst}")
     log = open(tmp_path / "af.log", "w")  # noqa: SIM115
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.airframe", "--instance", str(inst),
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.vehicle.airframe", "--instance", str(inst),
                              "--euler-deg", "10,-20,30", "--position", "1,2,3"],
                             stdout=subprocess.PIPE, stderr=log, text=True, cwd=REPO)
     try:
@@ -438,7 +438,7 @@ def test_ground_host_name_resolved_or_looked_up_in_the_background(airframe_facto
 
 def test_cli_port_scheme_and_arguments():
     from ground.cli import build_parser
-    from sitl.airframe import config_from_args
+    from sitl.vehicle.airframe import config_from_args
 
     for inst, local, remote in ((3, 14583, 14543), (12, 25012, 20012)):
         args = build_parser().parse_args(["airframe", "--instance", str(inst), "--aircraft", "1"])
@@ -455,7 +455,7 @@ def test_cli_port_scheme_and_arguments():
 @pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="no sched_getscheduler")
 def test_scheduling_policy_batch_in_lockstep_normal_in_real_time(airframe_factory):
     """A lockstep airframe must not preempt the ground between its command sends."""
-    from sitl.airframe import set_scheduling
+    from sitl.vehicle.airframe import set_scheduling
 
     lock = airframe_factory()
     rt = airframe_factory("--realtime")

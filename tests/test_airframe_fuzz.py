@@ -13,8 +13,8 @@ import pytest
 
 from protocol import mavlink as pm
 from protocol.mavlink import M
-from sitl.airframe import Airframe, AirframeConfig
 from sitl.pytest_plugin import MavClient, payload, step_messages
+from sitl.vehicle.airframe import Airframe, AirframeConfig
 
 G, MASS, FMAX = 9.81, 0.5, 4.0
 HOVER_C = 0.25 * MASS * G / FMAX

@@ -18,7 +18,7 @@ import pytest
 import zenoh
 
 from ground import cli
-from ground.compose import (
+from ground.ops.compose import (
     REPO_ROOT,
     ROUTER_CONFIG_FILE,
     compose_services,
@@ -323,7 +323,7 @@ def test_bad_env_value_is_ignored_when_the_flag_is_given(clean_env) -> None:
 
 def test_signing_key_file_variable_still_reaches_the_airframe(clean_env, tmp_path) -> None:
     from protocol import mavlink as pm
-    from sitl.airframe import config_from_args
+    from sitl.vehicle.airframe import config_from_args
 
     key = tmp_path / "key"
     key.write_text("cd" * 32)

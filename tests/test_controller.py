@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ground import controller as C
-from ground.references import Helix, SinusoidYaw, SwarmReference
-from ground.scenario import load_scenario, with_overrides
-from ground.simulate import SwarmModel
-from sitl.quaternion import quat_conjugate, quat_multiply
+from ground.control import exact as C
+from ground.scenario.loader import load_scenario, with_overrides
+from ground.scenario.references import Helix, SinusoidYaw, SwarmReference
+from ground.sim.simulate import SwarmModel
+from sitl.model.quaternion import quat_conjugate, quat_multiply
 
 REL_TOL = 1e-5
 H = 2e-5  # the transients are fast (body rates of hundreds of rad/s): FD error ~ H^4

@@ -1,4 +1,4 @@
-"""Tests for sitl.dynamics ((1)-(3), RK4, motor lag) and the rotor allocation (67)."""
+"""Tests for sitl.model.dynamics ((1)-(3), RK4, motor lag) and the rotor allocation (67)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ground.controller import allocate_rotors
-from ground.scenario import Airframe
-from sitl.dynamics import (
+from ground.control.exact import allocate_rotors
+from sitl.model.airframe import AirframeParams
+from sitl.model.dynamics import (
     STATE_SIZE,
     AirframeArrays,
     clamp_rotors,
@@ -21,7 +21,7 @@ from sitl.dynamics import (
     swarm_rhs,
     thrust_and_torque,
 )
-from sitl.quaternion import R1, quat_from_euler
+from sitl.model.quaternion import R1, quat_from_euler
 
 G = 9.81
 RNG = np.random.default_rng(7)
@@ -30,8 +30,8 @@ J_FULL = np.array([[0.021, 0.002, -0.0015], [0.002, 0.025, 0.001], [-0.0015, 0.0
 
 
 def airframe(mass: float = 1.2, J: np.ndarray = J_FULL, L: float = 0.25, E: float = 0.02,
-             model: str = "ideal", tau_m: float = 0.0) -> Airframe:
-    return Airframe(mass_kg=mass, inertia_kg_m2=np.asarray(J, float), arm_length_m=L,
+             model: str = "ideal", tau_m: float = 0.0) -> AirframeParams:
+    return AirframeParams(mass_kg=mass, inertia_kg_m2=np.asarray(J, float), arm_length_m=L,
                     yaw_coefficient_m=E, rotor_thrust_max_n=8.0, rotor_thrust_min_n=0.1,
                     model=model, motor_time_constant_s=tau_m)
 
@@ -48,7 +48,7 @@ def step_n(X: np.ndarray, motor: np.ndarray, cmd: np.ndarray, dt: float, n: int,
     return X, motor
 
 
-def rhs1(x: np.ndarray, rotors: np.ndarray, af: Airframe, g: float = G) -> np.ndarray:
+def rhs1(x: np.ndarray, rotors: np.ndarray, af: AirframeParams, g: float = G) -> np.ndarray:
     J = np.asarray(af.inertia_kg_m2, float)
     return rigid_body_rhs(x, np.asarray(rotors, float), af.mass_kg, J, np.linalg.inv(J),
                           af.arm_length_m, af.yaw_coefficient_m, g)

@@ -15,19 +15,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ground import controller as C
-from ground.flyable import (
+from ground.control import exact as C
+from ground.control.flyable import (
     SAT_COLLECTIVE,
     SAT_ROLL_PITCH,
     SAT_YAW,
     allocate_thrust_priority,
     attitude_rate_setpoint,
 )
-from ground.scenario import load_scenario, with_overrides
-from ground.simulate import run_fixed_step
-from ground.studies import randomized, sweep
-from sitl.dynamics import thrust_and_torque
-from sitl.quaternion import quat_conjugate, quat_from_euler, quat_multiply
+from ground.scenario.loader import load_scenario, with_overrides
+from ground.sim.simulate import run_fixed_step
+from ground.sim.studies import randomized, sweep
+from sitl.model.dynamics import thrust_and_torque
+from sitl.model.quaternion import quat_conjugate, quat_from_euler, quat_multiply
 
 L, E, FMAX = 0.25, 0.05, 4.0
 

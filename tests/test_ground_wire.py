@@ -87,11 +87,11 @@ def test_buffered_run_statistics_equal_a_direct_computation():
     the one of taking every step at once, also across a neighbour-set change."""
     import math
 
-    from ground.service import FIVE_DEG, _RunStats
+    from ground.sim.metrics import FIVE_DEG, RunStats
 
     rng = np.random.default_rng(3)
     n, steps = 3, 700
-    st = _RunStats(n)
+    st = RunStats(n)
     t = np.arange(steps) * 0.004
     X = rng.normal(size=(steps, n, 13))
     ROT = rng.uniform(0, 4, size=(steps, n, 4))

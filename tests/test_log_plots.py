@@ -1,4 +1,4 @@
-"""Tests of the log format (ground.log) and the figure replicas (ground.plots)."""
+"""Tests of the log format (ground.output.log) and the figure replicas (ground.output.plots)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ground.log import (
+from ground.output.log import (
     AIRCRAFT_FIELDS,
     SWARM_FIELDS,
     Log,
@@ -20,7 +20,7 @@ from ground.log import (
     partial_path,
     read_log,
 )
-from ground.plots import (
+from ground.output.plots import (
     FIG1_NAME,
     FIG2_NAME,
     FIG3_NAME,
@@ -34,7 +34,7 @@ from ground.plots import (
 
 
 def quat_from_euler(phi: np.ndarray, theta: np.ndarray, psi: np.ndarray) -> np.ndarray:
-    """Vectorised (4) of the paper (same as sitl.quaternion.quat_from_euler)."""
+    """Vectorised (4) of the paper (same as sitl.model.quaternion.quat_from_euler)."""
     cf, sf = np.cos(0.5 * phi), np.sin(0.5 * phi)
     ct, st = np.cos(0.5 * theta), np.sin(0.5 * theta)
     cp, sp = np.cos(0.5 * psi), np.sin(0.5 * psi)
@@ -262,7 +262,7 @@ def test_read_log_missing_file(tmp_path: Path) -> None:
 # Euler branch
 # --------------------------------------------------------------------------------------
 def test_principal_euler_matches_sitl() -> None:
-    quaternion = pytest.importorskip("sitl.quaternion")
+    quaternion = pytest.importorskip("sitl.model.quaternion")
     rng = np.random.default_rng(3)
     for _ in range(20):
         q = rng.standard_normal(4)
@@ -395,7 +395,7 @@ def test_read_summary(tmp_path: Path) -> None:
 
 
 def test_envelope_keeps_spikes() -> None:
-    from ground.plots import MAX_POINTS, _envelope_index
+    from ground.output.plots import MAX_POINTS, _envelope_index
 
     y = np.zeros(100_003)
     y[54_321] = 1e8

@@ -1,6 +1,6 @@
 """The compose topology (docker/compose.yaml) reproduced with Linux network namespaces.
 
-Every service of :func:`ground.compose.compose_services` runs its own ``quadswarm`` command
+Every service of :func:`ground.ops.compose.compose_services` runs its own ``quadswarm`` command
 (``Service.local_command``, with the compose environment) in its own namespace with its own
 address on a private bridge (:mod:`tests.netns`); host names resolve through each
 namespace's ``/etc/hosts``. The ground service is split over two namespaces and processes
@@ -29,10 +29,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import netns  # noqa: E402  (tests/ is not a package)
 
-from ground.compose import ROUTER_CONFIG_FILE, compose_services  # noqa: E402
-from ground.log import Log  # noqa: E402
-from ground.scenario import load_scenario  # noqa: E402
-from ground.simulate import run_fixed_step  # noqa: E402
+from ground.ops.compose import ROUTER_CONFIG_FILE, compose_services  # noqa: E402
+from ground.output.log import Log  # noqa: E402
+from ground.scenario.loader import load_scenario  # noqa: E402
+from ground.sim.simulate import run_fixed_step  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "scenarios" / "paper.toml"

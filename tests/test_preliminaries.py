@@ -1,4 +1,4 @@
-"""Tests for ground.preliminaries: Definition 3.1, (13), (16)-(17), (28) and (31)."""
+"""Tests for ground.control.preliminaries: Definition 3.1, (13), (16)-(17), (28) and (31)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from ground.preliminaries import (
+from ground.control.preliminaries import (
     beta_derivatives,
     bounded_law,
     sigma,

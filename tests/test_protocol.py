@@ -12,7 +12,7 @@ from protocol import frames as fr
 from protocol import mavlink as pm
 from protocol import ports
 from protocol.mavlink import M
-from sitl.quaternion import R1, euler_from_quat, quat_from_euler
+from sitl.model.quaternion import R1, euler_from_quat, quat_from_euler
 
 RNG = np.random.default_rng(4)
 

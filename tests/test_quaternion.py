@@ -1,4 +1,4 @@
-"""Tests for sitl.quaternion: R1, R2 of (2), (4), (5), the kinematics of (1), Euler rates."""
+"""Tests for sitl.model.quaternion: R1, R2 of (2), (4), (5), the kinematics of (1), Euler rates."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from sitl.quaternion import (
+from sitl.model.quaternion import (
     R1,
     R2,
     attitude_error_angle,

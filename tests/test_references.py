@@ -1,4 +1,4 @@
-"""Tests for ground.references: derivatives, time warp, waypoints, piecewise, (69)."""
+"""Tests for ground.scenario.references: derivatives, time warp, waypoints, piecewise, (69)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ground.references import (
+from ground.scenario.references import (
     ConstantYaw,
     Helix,
     Hold,

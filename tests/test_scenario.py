@@ -1,4 +1,4 @@
-"""Tests for ground.scenario: the paper scenario, the checks, the loader, generated swarms."""
+"""Tests for the scenario loader: the paper scenario, the checks, the loader, generated swarms."""
 
 from __future__ import annotations
 
@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ground.references import Helix, Hold, Piecewise
-from ground.scenario import (
+from ground.scenario.loader import (
     REPO_ROOT,
     Scenario,
     ScenarioError,
@@ -22,7 +21,8 @@ from ground.scenario import (
     scenario_from_dict,
     with_overrides,
 )
-from sitl.quaternion import quat_from_euler
+from ground.scenario.references import Helix, Hold, Piecewise
+from sitl.model.quaternion import quat_from_euler
 
 SCEN = REPO_ROOT / "scenarios"
 PAPER = SCEN / "paper.toml"

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ground.log import read_log
-from ground.scenario import load_scenario, with_overrides
-from ground.simulate import SwarmModel, run_exact, run_fixed_step
+from ground.output.log import read_log
+from ground.scenario.loader import load_scenario, with_overrides
+from ground.sim.simulate import SwarmModel, run_exact, run_fixed_step
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,7 @@
 
 Run it
     ``quadswarm airframe --instance I --scenario FILE [--ground-host H] [--gcs] [--realtime]
-    [--signing-key-file F] [--base-port B] [--quiet]`` (also ``python -m sitl.airframe``).
+    [--signing-key-file F] [--base-port B] [--quiet]`` (also ``python -m sitl.vehicle.airframe``).
     The scenario gives the airframe and initial state of aircraft ``I + 1`` (``--aircraft K``
     picks another; ``--mass``, ``--inertia``, ``--fmax``, ``--position``, ``--euler-deg``...
     override single parameters). On start it prints one line to stdout,
@@ -103,7 +103,7 @@ from numba import njit
 from protocol import mavlink as pm
 from protocol import ports
 from protocol.mavlink import M
-from sitl.dynamics import rk4_step
+from sitl.model.dynamics import rk4_step
 
 log = logging.getLogger("quadswarm.airframe")
 
@@ -151,7 +151,7 @@ MAX_STREAMS = 4096
 
 @njit(cache=True)
 def advance(X, motor, cmd, P, frozen, nsub):
-    """``nsub`` RK4 steps of ``sitl.dynamics.rk4_step`` in place; True on ground contact.
+    """``nsub`` RK4 steps of ``sitl.model.dynamics.rk4_step`` in place; True on ground contact.
 
     ``P`` packs the parameters (few arguments: numba's call overhead grows with them):
     ``[dt, g, mass, L, E, tau, J (9), Jinv (9)]``.
@@ -1156,8 +1156,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(a: argparse.Namespace) -> AirframeConfig:
-    from ground.scenario import load_scenario
-    from sitl.quaternion import quat_from_euler
+    from ground.scenario.loader import load_scenario
+    from sitl.model.quaternion import quat_from_euler
 
     if not (math.isfinite(a.spin_us) and a.spin_us >= 0.0):
         raise ValueError(f"--spin-us {a.spin_us}: need a finite number >= 0")

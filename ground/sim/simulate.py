@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 from scipy.integrate import DOP853, RK45
 
-from ground.controller import (
+from ground.control.exact import (
     D_ATT_ERR,
     DIAG_SIZE,
     S1_ACTIVE,
@@ -35,10 +35,16 @@ from ground.controller import (
     lyapunov_V1,
     lyapunov_V2,
 )
-from ground.flyable import FlyableGains, flyable_swarm_control
-from ground.log import log_columns
-from sitl.dynamics import AirframeArrays, initial_state, rk4_step, swarm_rhs
-from sitl.quaternion import euler_from_quat
+from ground.control.flyable import FlyableGains, flyable_swarm_control
+from ground.output.log import log_columns
+from ground.sim.metrics import (
+    collision_distance,
+    lyapunov_summary,
+    pairwise_min_distance,
+    summary_from_log,
+)
+from sitl.model.dynamics import AirframeArrays, initial_state, rk4_step, swarm_rhs
+from sitl.model.quaternion import euler_from_quat
 
 _JIT = {"cache": True}
 
@@ -242,17 +248,6 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def pairwise_min_distance(P: np.ndarray) -> tuple[float, int, int]:
-    """Smallest distance between any two rows of P (N,3), with the (0-based) pair."""
-    n = P.shape[0]
-    if n < 2:
-        return math.inf, -1, -1
-    d = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=-1)
-    d[np.arange(n), np.arange(n)] = np.inf
-    k = int(np.argmin(d))
-    return float(d.flat[k]), k // n, k % n
-
-
 class SwarmModel:
     """A scenario packed for the kernels: airframe arrays, gains and references."""
 
@@ -305,7 +300,7 @@ class SwarmModel:
         return fun
 
     def log_row(self, t: float, X: np.ndarray, diag: Diagnostics, extra=None) -> np.ndarray:
-        """One log row in :func:`ground.log.log_columns` order; ``extra`` values go last."""
+        """One log row in :func:`ground.output.log.log_columns` order; ``extra`` values go last."""
         eta_d, psi_d = self.references(t, None)
         parts = [np.array([t])]
         for i in range(self.n):
@@ -322,50 +317,6 @@ class SwarmModel:
         if extra is not None:
             parts.append(np.ravel(extra))
         return np.concatenate(parts)
-
-
-def _summary_common(model: SwarmModel, mode: str, rows: np.ndarray, cols: list[str],
-                    wall: float, duration: float) -> dict:
-    n = model.n
-    idx = {c: k for k, c in enumerate(cols)}
-    t = rows[:, 0]
-    P = np.stack([rows[:, [idx[f"a{k}_x_m"], idx[f"a{k}_y_m"], idx[f"a{k}_z_m"]]]
-                  for k in range(1, n + 1)], axis=1)
-    best = (math.inf, -1, -1, 0.0)
-    for r in range(len(t)):
-        dmin, i, j = pairwise_min_distance(P[r])
-        if dmin < best[0]:
-            best = (dmin, i, j, float(t[r]))
-    fin = rows[-1]
-    err = [float(np.linalg.norm([fin[idx[f"a{k}_e{c}_m"]] for c in "xyz"]))
-           for k in range(1, n + 1)]
-    yaw = [float(abs(fin[idx[f"a{k}_yaw_err_rad"]])) for k in range(1, n + 1)]
-    thr = rows[:, [idx[f"a{k}_f{m}_n"] for k in range(1, n + 1) for m in range(1, 5)]]
-    return {
-        "scenario": model.scenario.name,
-        "mode": mode,
-        "n_aircraft": n,
-        "duration_s": float(t[-1]),
-        "requested_duration_s": float(duration),
-        "min_separation_m": best[0],
-        "min_separation_pair": [best[1] + 1, best[2] + 1],
-        "min_separation_time_s": best[3],
-        "final_position_error_m": err,
-        "final_yaw_error_rad": yaw,
-        "rotor_thrust_min_N": float(np.min(thr)),
-        "rotor_thrust_max_N": float(np.max(thr)),
-        "wall_time_s": wall,
-        "real_time_factor": float(t[-1]) / wall if wall > 0 else math.inf,
-        "switch_times_s": [float(b) for b in model.reference.breakpoints
-                           if 0.0 < b < duration],
-        "initial_euler_rad": [np.asarray(s.euler_rad, float).tolist()
-                              for s in model.scenario.initial],
-    }
-
-
-def _collision_distance(model: SwarmModel) -> float:
-    """Centre distance below which two aircraft touch: two rotor spans (2 L each)."""
-    return float(2.0 * 2.0 * np.max(model.air.arm_length_m))
 
 
 def run_exact(
@@ -461,13 +412,13 @@ def run_exact(
     bar.close()
     wall = time.perf_counter() - wall0
     R = np.array(rows)
-    summary = _summary_common(model, "exact", R, cols, wall, T)
+    summary = summary_from_log(model, "exact", R, cols, wall, T)
     st = np.array(step_t)
     sv = np.array(step_V2)
-    summary.update(_lyapunov_summary(st, sv, np.array(step_jump[1:] + [False])))
+    summary.update(lyapunov_summary(st, sv, np.array(step_jump[1:] + [False])))
     summary.update({
-        "collision": bool(summary["min_separation_m"] < _collision_distance(model)),
-        "collision_distance_m": _collision_distance(model),
+        "collision": bool(summary["min_separation_m"] < collision_distance(model)),
+        "collision_distance_m": collision_distance(model),
         "crash": crash,
         "repulsion_last_active_s": float(last_active) if last_active > -math.inf else None,
         "chi_min": chi_min,
@@ -483,23 +434,6 @@ def _V2(dg: Diagnostics) -> float:
     return lyapunov_V2(dg.S1, dg.DIAG)
 
 
-def _lyapunov_summary(t: np.ndarray, V2: np.ndarray, jumps: np.ndarray) -> dict:
-    """Largest one-step relative increase of V2 (relative to V2(0)), switch steps excluded.
-
-    ``jumps[k]`` marks the step k -> k+1 that carries the reference switch (an external
-    jump of V2, not a property of the closed loop).
-    """
-    if len(V2) < 2:
-        return {"max_V2_increase": 0.0, "V2_initial": float(V2[0]) if len(V2) else None}
-    # Relative to V2(0); an aircraft at rest on its reference has V2(0) = 0: absolute then.
-    dV = np.diff(V2) / (V2[0] if V2[0] > 0 else 1.0)
-    keep = ~np.asarray(jumps[: len(dV)], dtype=bool)
-    inc = float(np.max(dV[keep])) if np.any(keep) else 0.0
-    k = int(np.argmax(np.where(keep, dV, -np.inf)))
-    return {"max_V2_increase": max(inc, 0.0), "max_V2_increase_time_s": float(t[k + 1]),
-            "V2_initial": float(V2[0]), "V2_final": float(V2[-1])}
-
-
 def run_fixed_step(
     scenario, *, duration_s: float | None = None, controller: str | Callable | None = None,
     progress: bool | None = None, ideal: bool | None = None,
@@ -508,7 +442,7 @@ def run_fixed_step(
     """Fixed-step run: RK4 physics, rotor thrusts held between control updates.
 
     ``controller`` is "exact" (the exact design, zero-order hold), "flyable"
-    (:mod:`ground.flyable`), or a callable ``(model, t, X, motor) -> (rotor_cmd (N,4),
+    (:mod:`ground.control.flyable`), or a callable ``(model, t, X, motor) -> (rotor_cmd (N,4),
     Diagnostics)``; default: the scenario's ``controller``. Rotor commands are clamped to
     each airframe's rotor range; the thrusts actually produced are logged. Statistics per
     aircraft: saturated control steps and the last one, guard activations, the largest
@@ -670,12 +604,12 @@ def run_fixed_step(
     bar.close()
     wall = time.perf_counter() - wall0
     R = np.array(rows)
-    summary = _summary_common(model, "fixed-step", R, cols, wall, T)
+    summary = summary_from_log(model, "fixed-step", R, cols, wall, T)
     st = np.array(step_t)
     crossing = np.zeros(len(st), dtype=bool)
     for b in model.reference.breakpoints:
         crossing[:-1] |= (st[:-1] < b) & (st[1:] >= b)
-    summary.update(_lyapunov_summary(st, np.array(step_V2), crossing))
+    summary.update(lyapunov_summary(st, np.array(step_V2), crossing))
     if sep[0] < summary["min_separation_m"]:
         summary.update({"min_separation_m": sep[0],
                         "min_separation_pair": [sep[1] + 1, sep[2] + 1],
@@ -687,8 +621,8 @@ def run_fixed_step(
         "rotor_thrust_min_N": rot_min,
         "rotor_thrust_max_N": rot_max,
         "rotor_limits_N": [air.rotor_min_n.tolist(), air.rotor_max_n.tolist()],
-        "collision": bool(summary["min_separation_m"] < _collision_distance(model)),
-        "collision_distance_m": _collision_distance(model),
+        "collision": bool(summary["min_separation_m"] < collision_distance(model)),
+        "collision_distance_m": collision_distance(model),
         "crash": crash,
         "physics_rate_hz": scenario.physics_rate_hz,
         "control_rate_hz": scenario.control_rate_hz,
@@ -704,7 +638,7 @@ def run_fixed_step(
 
 
 class FlyableController:
-    """The flyable controller of :mod:`ground.flyable` bound to a swarm model."""
+    """The flyable controller of :mod:`ground.control.flyable` bound to a swarm model."""
 
     def __init__(self, model: SwarmModel, gains: FlyableGains) -> None:
         self.model = model

@@ -25,7 +25,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from ground.log import Log, read_log
+from ground.output.log import Log, read_log
 
 LOG_FLOOR = 1e-12
 """Values below this are drawn at this level on logarithmic axes (zeros included)."""
@@ -48,7 +48,7 @@ _TWO_PI = 2.0 * math.pi
 def principal_euler(quats: np.ndarray) -> np.ndarray:
     """Principal ZYX (roll, pitch, yaw) of Hamilton scalar-first quaternions ``(..., 4)``.
 
-    Same convention as :func:`sitl.quaternion.euler_from_quat` (``R1 = Rz Ry Rx``), but
+    Same convention as :func:`sitl.model.quaternion.euler_from_quat` (``R1 = Rz Ry Rx``), but
     vectorised numpy so plotting does not need numba.
     """
     q = np.asarray(quats, dtype=float)

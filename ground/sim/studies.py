@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.scenario import InitialState, Scenario, check_scenario, with_overrides
-from ground.simulate import run_fixed_step
-from sitl.quaternion import euler_from_quat, quat_multiply
+from ground.scenario.loader import InitialState, Scenario, check_scenario, with_overrides
+from ground.sim.simulate import run_fixed_step
+from sitl.model.quaternion import euler_from_quat, quat_multiply
 
 RECOVERY_S = 3.0  # saturation is expected only while recovering from the initial attitude
 RECOVERY_AIRCRAFT1_S = 2.0  # the paper's aircraft 1 starts at (120, -120, 30) deg

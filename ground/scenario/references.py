@@ -439,7 +439,7 @@ class SwarmReference:
     """Virtual structure (Remark 2.1.2): eta_id(t) = eta_od(t) + l_i, psi_id(t) = psi_d(t).
 
     Constant offsets make (8)'s second line hold by construction; (8)'s first line needs
-    distinct offsets (checked by ``ground.scenario.check_scenario``).
+    distinct offsets (checked by ``ground.scenario.loader.check_scenario``).
     """
 
     def __init__(

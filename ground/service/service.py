@@ -16,7 +16,7 @@ process share the Zenoh session, never controller state.
 Lockstep (default). Step k of every agent uses the neighbours' step-k data exactly. The
 exact derivatives of stage 1 need the neighbours' accelerations and jerks, which depend on
 their own stage-1 results, so each step has three rounds on
-``quadswarm/<swarm>/aircraft/<id>/state`` (:mod:`ground.agent_control`):
+``quadswarm/<swarm>/aircraft/<id>/state`` (:mod:`ground.control.agent`):
 
 1. every agent publishes its step-k position, velocity, attitude and rates (order 1) as soon
    as its ODOMETRY for step k arrives;
@@ -34,7 +34,7 @@ of ODOMETRY and HIL_ACTUATOR_CONTROLS.
 
 The agents of one process go through the rounds together: once every one of them has its
 step-k telemetry and the samples a round needs have arrived, one compiled call
-(:mod:`ground.batch_control`) computes that round for all of them, each from its own state
+(:mod:`ground.control.batch`) computes that round for all of them, each from its own state
 and the samples in the step's table (bit for bit the per-agent passes). Samples are decoded
 straight into the step's table (``protocol.zenoh_schema.decode_fields``); all commands go
 out before the step's records are written.
@@ -65,11 +65,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.agent_control import AircraftControl
-from ground.batch_control import BatchControl, normalised_controls, round_masks
-from ground.controller import D_ATT_ERR, S1_GUARD
-from ground.log import log_columns
-from ground.zenoh_bus import SwarmBus, ZenohOptions, add_zenoh_arguments
+from ground.control.agent import AircraftControl
+from ground.control.batch import BatchControl, normalised_controls, round_masks
+from ground.control.exact import D_ATT_ERR, S1_GUARD
+from ground.output.log import log_columns
+from ground.service.bus import SwarmBus, ZenohOptions, add_zenoh_arguments
+from ground.sim.metrics import RunStats, collision_distance, summary_from_log
 from protocol import frames, ports
 from protocol import mavlink as pm
 from protocol.mavlink import M
@@ -79,7 +80,6 @@ log = logging.getLogger("quadswarm.ground")
 
 
 HEARTBEAT_S = 1.0
-FIVE_DEG = math.radians(5.0)
 QUIET_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
                  M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                  M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
@@ -243,7 +243,7 @@ class Agent:
         return self.controls_frame(ctl[0].tolist())
 
     def controls_frame(self, controls: list[float]) -> bytes:
-        """The frame of normalised controls (:func:`ground.batch_control.normalised_controls`)."""
+        """The frame of normalised controls (:func:`ground.control.batch.normalised_controls`)."""
         return pm.hil_actuator_controls_frame(self.link.mav, self.time_usec, controls,
                                               pm.MODE_ARMED if self.armed else 0,
                                               pm.FLAG_LOCKSTEP)
@@ -266,7 +266,7 @@ class GroundService:
                  progress: bool | None = None, neighbour_timeout_s: float = 0.5,
                  controller: str | None = None, startup_timeout_s: float = 30.0,
                  spin_us: float = 0.0) -> None:
-        from ground.simulate import Progress, SwarmModel
+        from ground.sim.simulate import Progress, SwarmModel
 
         self.scenario = scenario
         self.instances = sorted(instances)
@@ -305,7 +305,7 @@ class GroundService:
         self.pending_rows: dict[int, dict[int, tuple]] = {}
         self.complete_rows: list[tuple[float, dict]] = []
         self.latency_us: list[float] = []
-        self.stats = _RunStats(len(self.all_ids))
+        self.stats = RunStats(len(self.all_ids))
         self._nbs_cache: dict = {}
         self._use_cache: dict = {}
         self._ref_cache: dict = {}
@@ -600,7 +600,7 @@ class GroundService:
     def _advance_lockstep(self) -> None:
         """Take this process's agents through the rounds of their step (module docstring)
         as far as the samples that arrived allow; one batched pass per round
-        (:mod:`ground.batch_control`)."""
+        (:mod:`ground.control.batch`)."""
         agents = self.agents
         while True:
             if self.lock_round == 0:
@@ -776,7 +776,7 @@ class GroundService:
         self.complete_rows = []
 
     def _emit_row(self, t: float, slot: dict) -> None:
-        from ground.simulate import Diagnostics
+        from ground.sim.simulate import Diagnostics
 
         n = len(self.all_ids)
         X = np.array([slot[i][0] for i in range(n)])
@@ -810,7 +810,6 @@ class GroundService:
             a.link.stats.airframe = {nm: int(a.params[nm]) for nm in names if nm in a.params}
 
     def _summary(self, wall: float) -> dict:
-        from ground.simulate import _collision_distance, _summary_common
 
         link = {}
         for a in self.agents:
@@ -842,10 +841,10 @@ class GroundService:
             R = np.array(self.rows)
             cols = self.columns()
             mode = "distributed-realtime" if self.realtime else "distributed-lockstep"
-            s = _summary_common(self.model, mode, R, cols, wall, self.duration)
+            s = summary_from_log(self.model, mode, R, cols, wall, self.duration)
             s.update(self.stats.summary())
-            s["collision"] = bool(s["min_separation_m"] < _collision_distance(self.model))
-            s["collision_distance_m"] = _collision_distance(self.model)
+            s["collision"] = bool(s["min_separation_m"] < collision_distance(self.model))
+            s["collision_distance_m"] = collision_distance(self.model)
             s["controller"] = self.agents[0].controller_name
             s["control_rate_hz"] = self.agents[0].ctrl_rate
             s.update(out)
@@ -859,8 +858,8 @@ class GroundService:
                                     for f in ("sat", "guard")))
 
     def _write_outputs(self, summary: dict) -> None:
-        from ground.outputs import write_outputs, write_summary
-        from ground.simulate import SimResult
+        from ground.output.write import write_outputs, write_summary
+        from ground.sim.simulate import SimResult
 
         self.out_dir.mkdir(parents=True, exist_ok=True)
         if self.logging and self.rows:
@@ -890,94 +889,6 @@ def _extrapolate(s: StateSample, t: float) -> StateSample:
                        a + j * dt, j, 3, s.flags)
 
 
-class _RunStats:
-    """Per-aircraft statistics of a distributed run, as the fixed-step run reports them."""
-
-    def __init__(self, n: int) -> None:
-        self.sat_steps = np.zeros(n, dtype=int)
-        self.sat_last = np.full(n, -math.inf)
-        self.guard_steps = np.zeros(n, dtype=int)
-        self.max_rate = np.zeros(n)
-        self.under5 = np.full(n, math.nan)
-        self.rot_min = math.inf
-        self.rot_max = -math.inf
-        self.sep = (math.inf, -1, -1, 0.0)
-        self.seen = (math.inf, -1, -1, 0.0)  # closest neighbour any agent here saw
-        self._bufs: dict[tuple, dict] = {}
-
-    CHUNK = 256
-
-    def push(self, idx: tuple[int, ...], ids: list[int], t: float, X: np.ndarray,
-             rotors: np.ndarray, sat: np.ndarray, guard: np.ndarray, att_err: np.ndarray,
-             nb_p: np.ndarray, use: np.ndarray, nb_ids: np.ndarray) -> None:
-        """One step of the aircraft ``idx`` (0-based; MAVLink ids ``ids``), one row per
-        aircraft; the neighbours they saw are ``nb_p[use[i]]`` (ids ``nb_ids``). Buffered
-        per group of aircraft and neighbour set."""
-        key = (idx, use.shape)
-        b = self._bufs.get(key)
-        if b is not None and b["use"] is not use and not (
-                np.array_equal(use, b["use"]) and np.array_equal(nb_ids, b["nb_ids"])):
-            self._flush(key)
-            b = None
-        if b is None:
-            b = self._bufs[key] = {"rows": [], "use": use, "nb_ids": nb_ids, "ids": ids}
-        b["rows"].append((t, X[:, 10:13].copy(), X[:, 0:3].copy(), rotors.copy(), sat.copy(),
-                          guard.copy(), att_err.copy(), nb_p.copy()))
-        if len(b["rows"]) >= self.CHUNK:
-            self._flush(key)
-
-    def flush(self) -> None:
-        """Fold every buffered step into the statistics."""
-        for key in list(self._bufs):
-            self._flush(key)
-
-    def _flush(self, key: tuple) -> None:
-        """Fold one group's buffered steps in, vectorised over steps."""
-        b = self._bufs.pop(key)
-        if not b["rows"]:
-            return
-        idx = list(key[0])
-        t, W, P, ROT, SAT, GUARD, ATT, NB = (np.array(c) for c in zip(*b["rows"],
-                                                                        strict=True))
-        hit = SAT != 0
-        self.sat_steps[idx] += hit.sum(axis=0)
-        last = np.where(hit, t[:, None], -math.inf).max(axis=0)
-        self.sat_last[idx] = np.maximum(self.sat_last[idx], last)
-        self.guard_steps[idx] += (GUARD > 0).sum(axis=0)
-        self.max_rate[idx] = np.maximum(self.max_rate[idx],
-                                        np.sqrt((W ** 2).sum(axis=2)).max(axis=0))
-        under = ATT < FIVE_DEG
-        for c, i in enumerate(idx):
-            if math.isnan(self.under5[i]) and under[:, c].any():
-                self.under5[i] = t[int(under[:, c].argmax())]
-        self.rot_min = min(self.rot_min, float(ROT.min()))
-        self.rot_max = max(self.rot_max, float(ROT.max()))
-        if NB.shape[1]:
-            d2 = ((NB[:, None, :, :] - P[:, :, None, :]) ** 2).sum(axis=3)
-            d2[:, ~b["use"]] = math.inf
-            k, i, j = np.unravel_index(int(d2.argmin()), d2.shape)
-            if d2[k, i, j] < self.seen[0] ** 2:
-                self.seen = (math.sqrt(d2[k, i, j]), b["ids"][i], int(b["nb_ids"][j]),
-                             float(t[k]))
-
-    def separation(self, t, X) -> None:
-        from ground.simulate import pairwise_min_distance
-
-        d, i, j = pairwise_min_distance(X[:, 0:3])
-        if d < self.sep[0]:
-            self.sep = (d, i, j, t)
-
-    def summary(self) -> dict:
-        fin = [None if not math.isfinite(x) else float(x) for x in self.sat_last]
-        return {
-            "saturation_steps": self.sat_steps.tolist(), "saturation_last_s": fin,
-            "guard_steps": self.guard_steps.tolist(),
-            "max_body_rate_rad_s": self.max_rate.tolist(),
-            "attitude_under_5deg_s": [None if math.isnan(x) else float(x) for x in self.under5],
-            "rotor_thrust_min_N": self.rot_min, "rotor_thrust_max_N": self.rot_max,
-        }
-
-
 def add_ground_arguments(p: argparse.ArgumentParser) -> None:
     env = os.environ.get
     p.add_argument("--scenario", required=True, default=env("QUADSWARM_SCENARIO"))
@@ -1004,7 +915,7 @@ def add_ground_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_ground(args: argparse.Namespace) -> int:
-    from ground.scenario import load_scenario
+    from ground.scenario.loader import load_scenario
 
     logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING,
                         format="%(asctime)s ground %(levelname)s %(message)s")

@@ -19,13 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from sitl.model.state import POS, QUAT, RATE, STATE_SIZE, VEL
+
 _JIT = {"cache": True}
 
-STATE_SIZE = 13
-POS = slice(0, 3)
-VEL = slice(3, 6)
-QUAT = slice(6, 10)
-RATE = slice(10, 13)
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 Stage 1 (Section IV-A) computes, for aircraft i, the bounded thrust f_i (42), the collision
 avoiding Omega_i (35) with beta (31), Phi_i (38) and the desired roll/pitch (44)-(45). It is
-written over second-order jets (:mod:`ground.jets`), so f, Phi, Omega and alpha come with
+written over second-order jets (:mod:`ground.control.jets`), so f, Phi, Omega and alpha come with
 their exact first and second time derivatives along the closed loop.
 
 Stage 2 (Section IV-B) computes the torque tau_i (58, corrected) from the error quaternion
@@ -11,7 +11,7 @@ z (51), Psibar (59, errata item 3), omegabar (61) and tau_ie (63).
 What aircraft i reads (and nothing else): its own state, its own reference (eta_id and
 derivatives up to 4th order, psi_id up to 2nd) and its neighbours' position, velocity,
 acceleration and jerk — the neighbour arrays of :func:`stage1` (one aircraft's distributed
-form: :class:`ground.agent_control.AircraftControl`). Neighbours with chi_ij >= b have
+form: :class:`ground.control.agent.AircraftControl`). Neighbours with chi_ij >= b have
 beta = beta' = beta'' = beta''' = 0 (Remark 4.2) and are skipped after one dot product.
 
 Accelerations and jerks depend on stage-1 results of every aircraft, so a swarm evaluation
@@ -27,9 +27,9 @@ import math
 import numpy as np
 from numba import njit
 
-from ground import jets as jt
-from ground.preliminaries import beta_derivatives
-from sitl.quaternion import (
+from ground.control import jets as jt
+from ground.control.preliminaries import beta_derivatives
+from sitl.model.quaternion import (
     R1,
     cross,
     matTvec,

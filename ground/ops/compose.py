@@ -43,7 +43,7 @@ from pathlib import Path
 
 from protocol import ports
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 DOCKER_DIR = REPO_ROOT / "docker"
 ROUTER_CONFIG_FILE = DOCKER_DIR / "zenoh-router.json5"
 
@@ -104,7 +104,7 @@ class Service:
 
 def _scenario_arg(scenario_file: str | Path, scenario_path: str) -> tuple[str, int]:
     """The scenario argument the services get and the number of aircraft."""
-    from ground.scenario import load_scenario
+    from ground.scenario.loader import load_scenario
 
     s = load_scenario(scenario_file)
     if s.source is None:  # generated (sphere-N): every process regenerates it from the name
@@ -293,7 +293,7 @@ def _header(args: argparse.Namespace) -> str:
 
 
 def main_compose(args: argparse.Namespace) -> int:
-    from ground.scenario import load_scenario
+    from ground.scenario.loader import load_scenario
 
     base = (args.out.resolve().parent if args.out is not None else DOCKER_DIR)
     scen_dir = args.scenario_dir

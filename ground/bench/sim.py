@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from ground.scenario import generate_sphere_scenario, load_scenario, with_overrides
-from ground.simulate import SwarmModel, run_exact, run_fixed_step
-from sitl.dynamics import rk4_step
+from ground.scenario.loader import generate_sphere_scenario, load_scenario, with_overrides
+from ground.sim.simulate import SwarmModel, run_exact, run_fixed_step
+from sitl.model.dynamics import rk4_step
 
 
 def _warm_up() -> None:

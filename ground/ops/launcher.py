@@ -81,14 +81,14 @@ class Launcher:
         logs.mkdir(exist_ok=True)
         bp = ["--base-port", str(self.base_port)] if self.base_port else []
         for i in range(self.n):
-            args = ["sitl.airframe", "--instance", str(i), "--scenario", self.scenario_arg,
+            args = ["sitl.vehicle.airframe", "--instance", str(i), "--scenario", self.scenario_arg,
                     "--quiet", *bp, *self.extra_airframe]
             if self.realtime:
                 args.append("--realtime")
             elif self.spin_us:
                 args += ["--spin-us", repr(self.spin_us)]
             self._spawn(f"airframe-{i}", args, logs / f"airframe-{i}.log")
-        g = ["ground.service", "--scenario", self.scenario_arg, "--out", str(self.out_dir),
+        g = ["ground.service.service", "--scenario", self.scenario_arg, "--out", str(self.out_dir),
              "--swarm", self.swarm, "--zenoh-listen", self.zenoh_listen, "--bind", "127.0.0.1",
              *bp, *self.extra_ground]
         if self.realtime:
@@ -158,7 +158,7 @@ class Launcher:
 
 
 def main_run(args) -> int:
-    from ground.scenario import load_scenario
+    from ground.scenario.loader import load_scenario
 
     scenario = load_scenario(args.scenario)
     try:

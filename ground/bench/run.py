@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.launcher import DEFAULT_SPIN_US, Launcher
-from ground.log import Log, read_log
-from ground.scenario import load_scenario
-from ground.simulate import run_fixed_step
+from ground.ops.launcher import DEFAULT_SPIN_US, Launcher
+from ground.output.log import Log, read_log
+from ground.scenario.loader import load_scenario
+from ground.sim.simulate import run_fixed_step
 
 
 def _children_cpu() -> float:

@@ -11,7 +11,7 @@ passes, exchanging what the next pass needs in between (over Zenoh in the ground
    thrusts (flyable: bounded attitude stage and thrust-priority allocation; exact:
    (58) and (67)).
 
-Each pass is the centralised :func:`ground.controller.swarm_stage1` restricted to one
+Each pass is the centralised :func:`ground.control.exact.swarm_stage1` restricted to one
 aircraft, with the neighbours given in ascending id order: a distributed run computes the
 same numbers as an in-process run fed the same states. Neighbours whose chi_ij >= b are
 skipped after one dot product, so their acceleration and jerk are never read: an agent
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ground.controller import (
+from ground.control.exact import (
     DIAG_SIZE,
     S1_F,
     S1_SIZE,
@@ -35,7 +35,7 @@ from ground.controller import (
     stage2_exact,
     thrust_derivative,
 )
-from ground.flyable import FlyableGains, allocate_thrust_priority, flyable_stage2
+from ground.control.flyable import FlyableGains, allocate_thrust_priority, flyable_stage2
 
 _JIT = {"cache": True}
 _NO_CHI = np.empty(0)
@@ -58,7 +58,7 @@ class AircraftControl:
     rotor_min_n: float
     rotor_max_n: float
     g: float
-    gains: object  # ground.scenario.Gains
+    gains: object  # ground.scenario.loader.Gains
     controller: str = "flyable"
     flyable: FlyableGains | None = None
 

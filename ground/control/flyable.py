@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ground.controller import (
+from ground.control.exact import (
     D_ATT_ERR,
     D_V2,
     D_VT_B,
@@ -49,7 +49,7 @@ from ground.controller import (
     swarm_stage1,
     unpack_swarm,
 )
-from sitl.quaternion import R1, cross, matTvec, matvec, quat_conjugate, quat_multiply
+from sitl.model.quaternion import R1, cross, matTvec, matvec, quat_conjugate, quat_multiply
 
 _JIT = {"cache": True}
 

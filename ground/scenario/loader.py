@@ -59,7 +59,7 @@ from typing import Any
 
 import numpy as np
 
-from ground.references import (
+from ground.scenario.references import (
     ConstantYaw,
     Helix,
     Hold,
@@ -73,11 +73,12 @@ from ground.references import (
     YawTrajectory,
     _max_vertical_acceleration,
 )
-from sitl.quaternion import euler_from_quat, quat_from_euler
+from sitl.model.airframe import ROTOR_MODELS, AirframeParams
+from sitl.model.quaternion import euler_from_quat, quat_from_euler
 
 __all__ = [
     "ScenarioError",
-    "Airframe",
+    "AirframeParams",
     "Gains",
     "InitialState",
     "Scenario",
@@ -93,9 +94,9 @@ __all__ = [
 ]
 
 CONTROLLERS = ("exact", "flyable")
-MODELS = ("ideal", "realistic")
+MODELS = ROTOR_MODELS
 EXACT_METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 _QUAT_TOL = 1e-6
 
 
@@ -113,20 +114,6 @@ def _ro(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
-
-
-@dataclass(frozen=True, eq=False)
-class Airframe:
-    """Rigid-body and rotor parameters of one aircraft ((1)-(3))."""
-
-    mass_kg: float
-    inertia_kg_m2: np.ndarray
-    arm_length_m: float
-    yaw_coefficient_m: float
-    rotor_thrust_max_n: float = 4.0
-    rotor_thrust_min_n: float = 0.0
-    model: str = "ideal"
-    motor_time_constant_s: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,7 +149,7 @@ class Scenario:
     source: Path | None
     g: float
     duration_s: float
-    airframes: tuple[Airframe, ...]
+    airframes: tuple[AirframeParams, ...]
     initial: tuple[InitialState, ...]
     reference: SwarmReference
     gains: Gains
@@ -388,7 +375,7 @@ _AIRFRAME_KEYS = (
 )
 
 
-def _parse_airframe(defaults: dict, override: _Table, file: str | None) -> Airframe:
+def _parse_airframe(defaults: dict, override: _Table, file: str | None) -> AirframeParams:
     for k in override.data:
         if k not in _AIRFRAME_KEYS:
             raise override.err(k, "unknown key")
@@ -405,10 +392,10 @@ def _parse_airframe(defaults: dict, override: _Table, file: str | None) -> Airfr
     model = tab("model").string("model", "ideal", MODELS)
     tau = tab("motor_time_constant_s").number("motor_time_constant_s", 0.0)
     override.used.update(override.data)
-    return Airframe(mass, _ro(inertia), arm, yaw, tmax, tmin, model, tau)
+    return AirframeParams(mass, _ro(inertia), arm, yaw, tmax, tmin, model, tau)
 
 
-def _parse_aircraft(t: _Table, defaults: dict) -> tuple[InitialState, np.ndarray, Airframe]:
+def _parse_aircraft(t: _Table, defaults: dict) -> tuple[InitialState, np.ndarray, AirframeParams]:
     pos = t.vector("position_m")
     vel = t.vector("velocity_m_s", default=[0.0, 0.0, 0.0])
     rate = t.vector("body_rate_rad_s", default=[0.0, 0.0, 0.0])

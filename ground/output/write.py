@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.log import LogWriter, read_log
-from ground.plots import plot_all
+from ground.output.log import LogWriter, read_log
+from ground.output.plots import plot_all
 
 
 def _jsonable(x):
@@ -38,7 +38,7 @@ def write_summary(path: Path, summary: dict) -> None:
 
 
 def write_outputs(result, out_dir: Path, *, plots: bool = True) -> dict[str, Path]:
-    """Write log, figures and (last) summary of a :class:`ground.simulate.SimResult`."""
+    """Write log, figures and (last) summary of a :class:`ground.sim.simulate.SimResult`."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary_path = out_dir / "summary.json"

@@ -1,4 +1,4 @@
-"""The three stage-1 passes of :mod:`ground.agent_control` for every agent of one process
+"""The three stage-1 passes of :mod:`ground.control.agent` for every agent of one process
 at once: one compiled call per pass instead of one Python call per agent.
 
 Each agent still computes from its own state (its airframe's ODOMETRY), its own reference
@@ -22,8 +22,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ground.agent_control import _unit  # the per-agent normalisation, bit for bit
-from ground.controller import (
+from ground.control.agent import _unit  # the per-agent normalisation, bit for bit
+from ground.control.exact import (
     DIAG_SIZE,
     S1_F,
     S1_SIZE,
@@ -32,7 +32,7 @@ from ground.controller import (
     stage2_exact,
     thrust_derivative,
 )
-from ground.flyable import allocate_thrust_priority, flyable_stage2
+from ground.control.flyable import allocate_thrust_priority, flyable_stage2
 
 _JIT = {"cache": True}
 
