@@ -22,9 +22,17 @@ import sys
 import time
 from dataclasses import dataclass
 
-from protocol import mavlink as pm
 from protocol import ports
+from protocol.framing import Frame, scan_frames
 from protocol.mavlink import M
+from protocol.signing import (
+    SIGNING_KEY_ENV,
+    SIGNING_KEY_FILE_ENV,
+    SigningKeyError,
+    load_signing_key,
+    signing_timestamp,
+    verify_signature,
+)
 
 DEFAULT_TIMEOUT_S = 3.0
 RETRY_S = 0.5
@@ -76,7 +84,7 @@ def probe(port: int, host: str = "127.0.0.1", timeout_s: float = DEFAULT_TIMEOUT
                 for msg in (heartbeat, request):
                     if key is not None:
                         mav.signing.timestamp = max(mav.signing.timestamp,
-                                                    pm.signing_timestamp())
+                                                    signing_timestamp())
                     try:
                         sock.send(msg.pack(mav))
                     except ConnectionRefusedError:
@@ -93,11 +101,11 @@ def probe(port: int, host: str = "127.0.0.1", timeout_s: float = DEFAULT_TIMEOUT
                 refused += 1
                 continue
             datagrams += 1
-            for item in pm.scan_frames(data):
-                if item[0] != "ok" or item[2] != M.MAVLINK_MSG_ID_HEARTBEAT:
+            for item in scan_frames(data):
+                if not isinstance(item, Frame) or item.msgid != M.MAVLINK_MSG_ID_HEARTBEAT:
                     continue
-                frame, signed = item[1], item[3]
-                if key is not None and not (signed and pm.verify_signature(key, frame)):
+                frame, signed = item.data, item.signed
+                if key is not None and not (signed and verify_signature(key, frame)):
                     bad += 1
                     continue
                 try:
@@ -127,13 +135,13 @@ def add_health_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, metavar="S")
     p.add_argument("--signing-key-file", default=None,
-                   help=f"signing key (also ${pm.SIGNING_KEY_FILE_ENV} or ${pm.SIGNING_KEY_ENV})")
+                   help=f"signing key (also ${SIGNING_KEY_FILE_ENV} or ${SIGNING_KEY_ENV})")
 
 
 def main_health(args: argparse.Namespace) -> int:
     try:
-        key = pm.load_signing_key(args.signing_key_file)
-    except (pm.SigningKeyError, OSError) as exc:
+        key = load_signing_key(args.signing_key_file)
+    except (SigningKeyError, OSError) as exc:
         print(f"quadswarm health: signing key: {exc}", file=sys.stderr)
         return 1
     if not 1 <= args.port <= 65535 or not args.timeout > 0:

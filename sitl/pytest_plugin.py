@@ -37,7 +37,10 @@ except ImportError:  # pragma: no cover
 
 from protocol import mavlink as pm
 from protocol import ports
+from protocol.framing import Frame, scan_frames
 from protocol.mavlink import M
+from protocol.params import PARAM_INDEX, PARAMS, param_id_bytes
+from protocol.signing import SIGNING_KEY_ENV, signing_timestamp
 
 READY_TIMEOUT_S = 120.0  # a cold numba cache compiles the physics first
 
@@ -90,9 +93,9 @@ class MavClient:
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = link_id
-            self.mav.signing.timestamp = pm.signing_timestamp()
+            self.mav.signing.timestamp = signing_timestamp()
             self.rx.signing.secret_key = key
-            self.rx.signing.timestamp = pm.signing_timestamp()
+            self.rx.signing.timestamp = signing_timestamp()
         self.rejected = 0  # frames that failed to decode here (e.g. bad signature)
         self.log: list = []  # every message received, in order
 
@@ -104,7 +107,7 @@ class MavClient:
 
     def pack(self, msg) -> bytes:
         if self.key is not None:
-            self.mav.signing.timestamp = max(self.mav.signing.timestamp, pm.signing_timestamp())
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp())
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
         return buf
@@ -121,12 +124,12 @@ class MavClient:
 
     def decode(self, data: bytes) -> list:
         out = []
-        for item in pm.scan_frames(data):
-            if item[0] != "ok":
+        for item in scan_frames(data):
+            if not isinstance(item, Frame):
                 self.rejected += 1
                 continue
             try:
-                out.append(self.rx.decode(bytearray(item[1])))
+                out.append(self.rx.decode(bytearray(item.data)))
             except Exception:
                 self.rejected += 1
         return out
@@ -183,20 +186,20 @@ class MavClient:
 
     def param_get(self, name: str, timeout: float = 3.0) -> float:
         self.send(self.mav.param_request_read_encode(self.target_sysid, 1,
-                                                     pm.param_id_bytes(name), -1))
+                                                     param_id_bytes(name), -1))
         return self.wait("PARAM_VALUE", timeout, lambda m: m.param_id == name).param_value
 
     def param_set(self, name: str, value: float, timeout: float = 3.0) -> float:
-        i = pm.PARAM_INDEX[name]
-        self.send(self.mav.param_set_encode(self.target_sysid, 1, pm.param_id_bytes(name),
-                                            value, pm.PARAMS[i].mav_type))
+        i = PARAM_INDEX[name]
+        self.send(self.mav.param_set_encode(self.target_sysid, 1, param_id_bytes(name),
+                                            value, PARAMS[i].mav_type))
         return self.wait("PARAM_VALUE", timeout, lambda m: m.param_id == name).param_value
 
     def params(self, timeout: float = 5.0) -> dict[str, float]:
         self.send(self.mav.param_request_list_encode(self.target_sysid, 1))
         got: dict[str, float] = {}
         end = time.monotonic() + timeout
-        while len(got) < len(pm.PARAMS) and time.monotonic() < end:
+        while len(got) < len(PARAMS) and time.monotonic() < end:
             for m in self.recv(end - time.monotonic()):
                 if m.get_type() == "PARAM_VALUE":
                     got[m.param_id] = m.param_value
@@ -295,7 +298,7 @@ def start_airframe(*args: str, scenario: str = "hover", realtime: bool = False,
         cmd.append("--quiet")
     penv = dict(os.environ if env is None else env)
     if key is not None:
-        penv[pm.SIGNING_KEY_ENV] = key.hex()
+        penv[SIGNING_KEY_ENV] = key.hex()
     log_dir = Path(log_dir) if log_dir is not None else Path(os.environ.get("TMPDIR", "/tmp"))
     log_path = log_dir / f"airframe-{sock.getsockname()[1]}.log"
     err = open(log_path, "w")  # noqa: SIM115 - handed to the child

@@ -17,6 +17,7 @@ import pytest
 from protocol import frames as fr
 from protocol import mavlink as pm
 from protocol.mavlink import M
+from protocol.params import PARAM_INDEX, PARAMS
 from sitl.model.quaternion import R1, quat_from_euler
 from sitl.pytest_plugin import payload, step_messages
 
@@ -186,16 +187,16 @@ def test_arm_disarm_and_the_armed_flag(airframe):
 def test_params_list_read_set_with_effect(airframe):
     c = airframe.client
     p = c.params()
-    assert len(p) == len(pm.PARAMS)
+    assert len(p) == len(PARAMS)
     assert p["QS_MASS"] == pytest.approx(MASS) and p["QS_FMAX"] == FMAX
     assert p["QS_IXX"] == pytest.approx(0.005) and p["QS_IZZ"] == pytest.approx(0.009)
     assert p["QS_ARM_L"] == pytest.approx(0.25) and p["QS_YAW_E"] == pytest.approx(0.05)
     assert (p["QS_REVERSIBLE"], p["QS_CTRL_RATE"], p["QS_PHYS_RATE"]) == (1, 250, 1000)
     assert p["QS_FS_TIMEOUT"] == pytest.approx(0.5) and p["QS_LOCKSTEP"] == 1
-    c.send(c.mav.param_request_read_encode(1, 1, b"", pm.PARAM_INDEX["QS_REVERSIBLE"]))
+    c.send(c.mav.param_request_read_encode(1, 1, b"", PARAM_INDEX["QS_REVERSIBLE"]))
     v = c.wait("PARAM_VALUE")
     assert v.param_id == "QS_REVERSIBLE" and v.param_type == M.MAV_PARAM_TYPE_INT32
-    assert v.param_count == len(pm.PARAMS)
+    assert v.param_count == len(PARAMS)
 
     assert c.param_set("QS_MASS", 1.0) == 1.0
     assert c.param_get("QS_MASS") == 1.0

@@ -11,8 +11,9 @@ import struct
 import numpy as np
 import pytest
 
-from protocol import mavlink as pm
 from protocol.mavlink import M
+from protocol.params import PARAMS, RX_DROP_COUNTERS
+from protocol.signing import signing_timestamp
 from sitl.pytest_plugin import MavClient, payload, step_messages
 from sitl.vehicle.airframe import Airframe, AirframeConfig
 
@@ -106,19 +107,19 @@ def test_in_process_fuzz_never_raises_and_never_moves_the_state():
     try:
         link = af.links[0]
         x0 = af.X.copy()
-        params0 = {p.name: af.param_get(p.name) for p in pm.PARAMS if p.writable}
+        params0 = {p.name: af.param_get(p.name) for p in PARAMS if p.writable}
         junk = Junk(11)
         for i in range(20000):
             af.on_datagram(link, junk.datagram(0), ("127.0.0.1", 9))
             if i % 1000 == 0:
                 af.on_datagram(link, os.urandom(1500), ("127.0.0.1", 9))
         assert np.array_equal(af.X, x0) and af.k == 0 and not af.armed
-        assert {p.name: af.param_get(p.name) for p in pm.PARAMS if p.writable} == params0
+        assert {p.name: af.param_get(p.name) for p in PARAMS if p.writable} == params0
         c = af.counters
         for name in ("QS_RX_GARBAGE", "QS_RX_TRUNC", "QS_RX_CRC", "QS_RX_UNKNOWN",
                      "QS_RX_TARGET", "QS_RX_RANGE", "QS_RX_STALE"):
             assert c[name] > 0, name
-        assert c["QS_RX_BAD"] == sum(c[n] for n in pm.RX_DROP_COUNTERS)
+        assert c["QS_RX_BAD"] == sum(c[n] for n in RX_DROP_COUNTERS)
     finally:
         af.close()
 
@@ -158,7 +159,7 @@ def test_fuzzing_the_port_keeps_telemetry_flowing_and_the_state_unchanged(airfra
         for name in ("QS_RX_GARBAGE", "QS_RX_TRUNC", "QS_RX_CRC", "QS_RX_UNKNOWN",
                      "QS_RX_TARGET", "QS_RX_RANGE", "QS_RX_STALE"):
             assert p[name] > 0, name
-        assert p["QS_RX_BAD"] == sum(p[n] for n in pm.RX_DROP_COUNTERS)
+        assert p["QS_RX_BAD"] == sum(p[n] for n in RX_DROP_COUNTERS)
         assert p["QS_MASS"] == pytest.approx(MASS) and p["QS_STEP"] == 300
         sys_status = fuzzed.client.wait("SYS_STATUS", 2.0)
         assert sys_status.errors_comm > 0
@@ -198,7 +199,7 @@ def test_signing_accepts_only_genuine_signed_frames(airframe_factory, tmp_path):
         # a forgery of the genuine stream: same link/system/component, timestamp far ahead,
         # payload changed after signing -> must not poison the stream's replay state
         forged = bytearray(c.pack(c.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)))
-        forged[-12:-6] = (pm.signing_timestamp() + 10**9).to_bytes(6, "little")
+        forged[-12:-6] = (signing_timestamp() + 10**9).to_bytes(6, "little")
         a.client.send_raw(bytes(forged))
         tampered = bytearray(c.pack(c.mav.param_set_encode(1, 1, b"QS_MASS", 9.0, 9)))
         tampered[10] ^= 0x40

@@ -322,7 +322,7 @@ def test_bad_env_value_is_ignored_when_the_flag_is_given(clean_env) -> None:
 
 
 def test_signing_key_file_variable_still_reaches_the_airframe(clean_env, tmp_path) -> None:
-    from protocol import mavlink as pm
+    from protocol.signing import load_signing_key
     from sitl.vehicle.airframe import config_from_args
 
     key = tmp_path / "key"
@@ -331,7 +331,7 @@ def test_signing_key_file_variable_still_reaches_the_airframe(clean_env, tmp_pat
     a = _parse(["airframe", "--scenario", "hover"])
     assert a.signing_key_file == str(key)
     assert config_from_args(a).signing_key == bytes.fromhex("cd" * 32)
-    assert pm.load_signing_key(None) == bytes.fromhex("cd" * 32)
+    assert load_signing_key(None) == bytes.fromhex("cd" * 32)
 
 
 # -- quadswarm router ---------------------------------------------------------------------

@@ -7,6 +7,7 @@ import pytest
 
 from protocol import frames
 from protocol import mavlink as pm
+from protocol.framing import fast_hil_actuator_controls, fast_odometry, hil_actuator_controls_frame
 from protocol.mavlink import M
 
 
@@ -26,7 +27,7 @@ def test_fast_odometry_decodes_what_pymavlink_decodes():
     tel = pm.Telemetry()
     msg = tel.odometry(123456789, tel.convert(x))
     frame = msg.pack(_mav(sysid=4))
-    o = pm.fast_odometry(frame)
+    o = fast_odometry(frame)
     ref = _mav(255, 190).parse_buffer(frame)[0]
     assert o is not None and o.sysid == 4 and o.time_usec == ref.time_usec == 123456789
     for f in ("x", "y", "z", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed"):
@@ -47,9 +48,9 @@ def test_fast_odometry_refuses_anything_else(mutate):
     x = np.zeros(13)
     x[6] = 1.0
     frame = tel.odometry(1, tel.convert(x)).pack(_mav())
-    assert pm.fast_odometry(mutate(frame)) is None
+    assert fast_odometry(mutate(frame)) is None
     hb = M.MAVLink_heartbeat_message(2, 0, 0, 0, 3, 3).pack(_mav())
-    assert pm.fast_odometry(hb) is None
+    assert fast_odometry(hb) is None
 
 
 @pytest.mark.parametrize("controls", [[0.25, 0.5, 0.75, 1.0], [0.0] * 4, [-1.0, 0.0, 0.3, 0.0]])
@@ -57,16 +58,16 @@ def test_fast_actuator_decode_is_what_pymavlink_decodes(controls):
     """The airframe's per-step fast path reads what the full parser reads, and refuses
     anything else (the full path then counts it)."""
     mav = _mav(255, 190)
-    frame = pm.hil_actuator_controls_frame(mav, 123456, controls, pm.MODE_ARMED,
+    frame = hil_actuator_controls_frame(mav, 123456, controls, pm.MODE_ARMED,
                                            pm.FLAG_LOCKSTEP)
-    t = pm.fast_hil_actuator_controls(frame)
+    t = fast_hil_actuator_controls(frame)
     m = _mav(1, 1).parse_char(bytearray(frame))
     assert t == (m.time_usec, m.flags, *m.controls, m.mode)
     for bad in (frame[:-1], frame + b"\x00", frame[:14] + bytes([frame[14] ^ 1]) + frame[15:],
-                pm.hil_actuator_controls_frame(_mav(255, 190, bytes(range(32))), 1, controls,
+                hil_actuator_controls_frame(_mav(255, 190, bytes(range(32))), 1, controls,
                                                0, 0),
                 M.MAVLink_heartbeat_message(2, 0, 0, 0, 3, 3).pack(_mav())):
-        assert pm.fast_hil_actuator_controls(bad) is None
+        assert fast_hil_actuator_controls(bad) is None
 
 
 @pytest.mark.parametrize("key", [None, bytes(range(32))])
@@ -74,7 +75,7 @@ def test_fast_actuator_frame_is_pymavlink_pack(key):
     a, b = _mav(255, 190, key), _mav(255, 190, key)
     ctl = [0.25, 0.5, 0.75, 1.0]
     for t in (0, 4000, 8000):
-        fast = pm.hil_actuator_controls_frame(a, t, ctl, pm.MODE_ARMED, pm.FLAG_LOCKSTEP)
+        fast = hil_actuator_controls_frame(a, t, ctl, pm.MODE_ARMED, pm.FLAG_LOCKSTEP)
         ref = M.MAVLink_hil_actuator_controls_message(t, ctl + [0.0] * 12, pm.MODE_ARMED,
                                                       pm.FLAG_LOCKSTEP).pack(b)
         b.seq = (b.seq + 1) % 256  # as pymavlink's send() does after pack()

@@ -11,7 +11,20 @@ import pytest
 from protocol import frames as fr
 from protocol import mavlink as pm
 from protocol import ports
+from protocol.framing import Frame, Junk, frame_v2, odometry_payload, scan_frames
 from protocol.mavlink import M
+from protocol.params import PARAM_INDEX, PARAMS
+from protocol.signing import (
+    SIGNING_KEY_ENV,
+    SIGNING_KEY_FILE_ENV,
+    SigningKeyError,
+    StreamVerifier,
+    load_signing_key,
+    parse_signing_key,
+    signature_fields,
+    signing_timestamp,
+    verify_signature,
+)
 from sitl.model.quaternion import R1, euler_from_quat, quat_from_euler
 
 RNG = np.random.default_rng(4)
@@ -137,14 +150,14 @@ def test_decode_controls_ranges_and_map():
 
 
 def test_param_table():
-    names = [p.name for p in pm.PARAMS]
+    names = [p.name for p in PARAMS]
     assert len(names) == len(set(names))
     assert all(len(n) <= 16 and n.isascii() for n in names)
     for n in ("QS_MASS", "QS_IXX", "QS_IYY", "QS_IZZ", "QS_IXY", "QS_ARM_L", "QS_YAW_E",
               "QS_FMAX", "QS_FMIN", "QS_REVERSIBLE", "QS_MOTOR_TAU", "QS_CTRL_RATE",
               "QS_PHYS_RATE", "QS_FS_TIMEOUT", "QS_FS_ACTION", "QS_RX_BAD"):
-        assert n in pm.PARAM_INDEX
-    assert not pm.PARAMS[pm.PARAM_INDEX["QS_RX_BAD"]].writable
+        assert n in PARAM_INDEX
+    assert not PARAMS[PARAM_INDEX["QS_RX_BAD"]].writable
 
 
 # ------------------------------------------------------------------------------ framing
@@ -157,18 +170,22 @@ def _frame(msg, mav=None):
 def test_scan_frames_classifies_junk_and_finds_frames_behind_it():
     mav = M.MAVLink(None, 255, 190)
     good = _frame(mav.heartbeat_encode(6, 8, 0, 0, 0), mav)
-    assert [k[0] for k in pm.scan_frames(good)] == ["ok"]
+    def kinds_of(items):
+        return [k.kind if isinstance(k, Junk) else "ok" for k in items]
+
+    assert kinds_of(scan_frames(good)) == ["ok"]
     bad_crc = bytearray(good)
     bad_crc[-1] ^= 0xFF
-    out = pm.scan_frames(b"\x01\x02junk" + bytes(bad_crc) + good[:5] + good)
-    kinds = [k[0] for k in out]
+    out = scan_frames(b"\x01\x02junk" + bytes(bad_crc) + good[:5] + good)
+    kinds = kinds_of(out)
     assert kinds[0] == "garbage" and "crc" in kinds and kinds[-1] == "ok"
-    assert out[-1][1] == good
-    assert "truncated" in [k[0] for k in pm.scan_frames(good[:-3])]
+    assert isinstance(out[-1], Frame) and out[-1].data == good
+    assert (out[-1].sysid, out[-1].compid, out[-1].msgid) == (255, 190, 0)
+    assert "truncated" in kinds_of(scan_frames(good[:-3]))
     unknown = bytearray(good)
     unknown[7:10] = (0xFF, 0xFF, 0x00)  # message id 65535: not in the dialect
-    assert ("unknown", 65535) in pm.scan_frames(bytes(unknown))
-    assert pm.scan_frames(b"") == []
+    assert Junk("unknown", 65535) in scan_frames(bytes(unknown))
+    assert scan_frames(b"") == []
 
 
 def test_signature_verification():
@@ -176,33 +193,33 @@ def test_signature_verification():
     mav = M.MAVLink(None, 255, 190)
     mav.signing.secret_key = key
     mav.signing.sign_outgoing = True
-    mav.signing.timestamp = pm.signing_timestamp()
+    mav.signing.timestamp = signing_timestamp()
     f = _frame(mav.heartbeat_encode(6, 8, 0, 0, 0), mav)
-    out = pm.scan_frames(f)
-    assert out[0][0] == "ok" and out[0][3] is True
-    assert pm.verify_signature(key, f)
-    assert not pm.verify_signature(bytes(32), f)
+    out = scan_frames(f)
+    assert isinstance(out[0], Frame) and out[0].signed is True
+    assert verify_signature(key, f)
+    assert not verify_signature(bytes(32), f)
     forged = bytearray(f)
     forged[-1] ^= 1
-    assert not pm.verify_signature(key, bytes(forged))
-    link, ts = pm.signature_fields(f)
-    assert link == 0 and abs(ts - pm.signing_timestamp()) < 10 * 1e5
+    assert not verify_signature(key, bytes(forged))
+    link, ts = signature_fields(f)
+    assert link == 0 and abs(ts - signing_timestamp()) < 10 * 1e5
 
 
 def test_signing_key_loading(tmp_path):
     key = bytes(range(1, 33))
-    assert pm.parse_signing_key(key.hex()) == key
-    assert pm.parse_signing_key(base64.b64encode(key).decode()) == key
-    assert pm.parse_signing_key(key) == key
+    assert parse_signing_key(key.hex()) == key
+    assert parse_signing_key(base64.b64encode(key).decode()) == key
+    assert parse_signing_key(key) == key
     f = tmp_path / "k"
     f.write_text(key.hex() + "\n")
-    assert pm.load_signing_key(f, environ={}) == key
-    assert pm.load_signing_key(None, environ={pm.SIGNING_KEY_FILE_ENV: str(f)}) == key
-    assert pm.load_signing_key(None, environ={pm.SIGNING_KEY_ENV: key.hex()}) == key
-    assert pm.load_signing_key(None, environ={}) is None
+    assert load_signing_key(f, environ={}) == key
+    assert load_signing_key(None, environ={SIGNING_KEY_FILE_ENV: str(f)}) == key
+    assert load_signing_key(None, environ={SIGNING_KEY_ENV: key.hex()}) == key
+    assert load_signing_key(None, environ={}) is None
     for bad in ("abc", "00" * 31, base64.b64encode(b"x" * 16).decode()):
-        with pytest.raises(pm.SigningKeyError):
-            pm.parse_signing_key(bad)
+        with pytest.raises(SigningKeyError):
+            parse_signing_key(bad)
 
 
 # ------------------------------------------------------------------------------ telemetry
@@ -249,6 +266,25 @@ def test_fast_odometry_frame_is_byte_identical_to_pymavlink(signed):
             m.signing.link_id = 2
             m.signing.timestamp = 123456789
     ref = tel.odometry(4000, conv).pack(a)
-    fast = pm.frame_v2(b, M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLink_odometry_message.crc_extra,
-                       pm.odometry_payload(4000, conv))
+    fast = frame_v2(b, M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLink_odometry_message.crc_extra,
+                       odometry_payload(4000, conv))
     assert fast == ref and b.signing.timestamp == a.signing.timestamp
+
+
+def test_stream_verifier_checks_the_hash_before_the_timestamp():
+    key = bytes(range(32))
+    mav = M.MAVLink(None, 1, 1)
+    mav.signing.secret_key = key
+    mav.signing.sign_outgoing = True
+    mav.signing.timestamp = signing_timestamp()
+    genuine = _frame(mav.heartbeat_encode(6, 8, 0, 0, 0), mav)
+    v = StreamVerifier(key)
+    # a forgery a year ahead, with a wrong hash, must not move the stream's timestamp
+    forged = bytearray(genuine)
+    forged[-12:-6] = (signing_timestamp() + 365 * 86400 * 100_000).to_bytes(6, "little")
+    assert v.check(bytes(forged), True, 1, 1) == "badsig"
+    assert v.check(genuine, True, 1, 1) is None
+    assert v.check(genuine, True, 1, 1) == "replay"
+    assert v.check(genuine[:-13], False, 1, 1) == "unsigned"
+    newer = _frame(mav.heartbeat_encode(6, 8, 0, 0, 0), mav)
+    assert v.check(newer, True, 1, 1) is None

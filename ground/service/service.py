@@ -73,7 +73,10 @@ from ground.service.bus import SwarmBus, ZenohOptions, add_zenoh_arguments
 from ground.sim.metrics import RunStats, collision_distance, summary_from_log
 from protocol import frames, ports
 from protocol import mavlink as pm
+from protocol.framing import fast_odometry, hil_actuator_controls_frame
 from protocol.mavlink import M
+from protocol.params import param_id_bytes
+from protocol.signing import SIGNING_KEY_FILE_ENV, load_signing_key, signing_timestamp
 from protocol.zenoh_schema import StateSample, encode_state
 
 log = logging.getLogger("quadswarm.ground")
@@ -123,7 +126,7 @@ class MavlinkLink:
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = (instance % 255) + 1
-            self.mav.signing.timestamp = pm.signing_timestamp()
+            self.mav.signing.timestamp = signing_timestamp()
         self.key = key
         self.peer: tuple[str, int] | None = None
         self.stats = LinkStats()
@@ -149,7 +152,7 @@ class MavlinkLink:
             except (BlockingIOError, InterruptedError):
                 return out
             if self.key is None:
-                odo = pm.fast_odometry(data)  # the per-step message, without pymavlink
+                odo = fast_odometry(data)  # the per-step message, without pymavlink
                 if odo is not None:
                     if odo.sysid != self.target_system:
                         self.stats.mavlink_ignored += 1
@@ -244,7 +247,7 @@ class Agent:
 
     def controls_frame(self, controls: list[float]) -> bytes:
         """The frame of normalised controls (:func:`ground.control.batch.normalised_controls`)."""
-        return pm.hil_actuator_controls_frame(self.link.mav, self.time_usec, controls,
+        return hil_actuator_controls_frame(self.link.mav, self.time_usec, controls,
                                               pm.MODE_ARMED if self.armed else 0,
                                               pm.FLAG_LOCKSTEP)
 
@@ -802,7 +805,7 @@ class GroundService:
             a.params = {}
             for nm in names:
                 a.link.send(M.MAVLink_param_request_read_message(
-                    a.link.target_system, 1, pm.param_id_bytes(nm), -1))
+                    a.link.target_system, 1, param_id_bytes(nm), -1))
         while time.monotonic() < deadline and not all(
                 all(nm in a.params for nm in names) for a in self.agents if a.link.peer):
             self._poll(0.05)
@@ -904,7 +907,7 @@ def add_ground_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None)
     p.add_argument("--out", type=Path, default=None, help="write log/summary/figures here")
     p.add_argument("--controller", choices=["exact", "flyable"], default=None)
-    p.add_argument("--signing-key-file", default=env(pm.SIGNING_KEY_FILE_ENV))
+    p.add_argument("--signing-key-file", default=env(SIGNING_KEY_FILE_ENV))
     p.add_argument("--neighbour-timeout", type=float, default=0.5, metavar="S")
     p.add_argument("--startup-timeout", type=float, default=60.0, metavar="S")
     p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
@@ -930,7 +933,7 @@ def main_ground(args: argparse.Namespace) -> int:
         print(f"quadswarm ground: instances {bad} not in the scenario's "
               f"0..{scenario.n_aircraft - 1}", file=sys.stderr)
         return 2
-    key = pm.load_signing_key(args.signing_key_file)
+    key = load_signing_key(args.signing_key_file)
     plan = ports.PortPlan(base_port=args.base_port) if args.base_port else ports.DEFAULT_PORTS
     svc = GroundService(scenario, instances, swarm=args.swarm,
                         zenoh=ZenohOptions.from_args(args), realtime=args.realtime,

@@ -102,7 +102,31 @@ from numba import njit
 
 from protocol import mavlink as pm
 from protocol import ports
+from protocol.framing import (
+    Frame,
+    fast_hil_actuator_controls,
+    frame_v2,
+    odometry_payload,
+    scan_frames,
+)
 from protocol.mavlink import M
+from protocol.params import (
+    COUNTER_NAMES,
+    PARAM_INDEX,
+    PARAMS,
+    RX_DROP_COUNTERS,
+    ParamDef,
+    param_id_bytes,
+)
+from protocol.signing import (
+    SIGNING_KEY_ENV,
+    SIGNING_KEY_FILE_ENV,
+    SigningKeyError,
+    load_signing_key,
+    signature_fields,
+    signing_timestamp,
+    verify_signature,
+)
 from sitl.model.dynamics import rk4_step
 
 log = logging.getLogger("quadswarm.airframe")
@@ -235,7 +259,7 @@ class Link:
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = link_id
-            self.mav.signing.timestamp = pm.signing_timestamp()
+            self.mav.signing.timestamp = signing_timestamp()
         self.signing = key is not None
         self.default_peer = default_peer
         self.peers: dict[tuple, float] = {}
@@ -308,10 +332,10 @@ class Link:
         """Send a payload framed by :func:`protocol.mavlink.frame_v2` (the hot path)."""
         mav = self.mav
         if self.signing:
-            ts = pm.signing_timestamp()
+            ts = signing_timestamp()
             if ts > mav.signing.timestamp:
                 mav.signing.timestamp = ts
-        buf = pm.frame_v2(mav, msgid, crc_extra, payload)
+        buf = frame_v2(mav, msgid, crc_extra, payload)
         mav.seq = (mav.seq + 1) & 0xFF
         sock = self.sock
         for addr in self.peer_list:
@@ -323,7 +347,7 @@ class Link:
     def send(self, msg) -> None:
         mav = self.mav
         if self.signing:
-            ts = pm.signing_timestamp()
+            ts = signing_timestamp()
             if ts > mav.signing.timestamp:
                 mav.signing.timestamp = ts
         buf = msg.pack(mav)
@@ -376,7 +400,7 @@ class Airframe:
         self.crashed = False
         self.failsafe = False
         self.last_cmd_time_usec = -1
-        self.counters = dict.fromkeys(pm.COUNTER_NAMES, 0)
+        self.counters = dict.fromkeys(COUNTER_NAMES, 0)
         self.streams: dict[tuple, int] = {}  # signing: (link, sys, comp) -> last timestamp
         self._reported_bad = 0
         self.running = True
@@ -478,7 +502,7 @@ class Airframe:
 
     def count(self, name: str, n: int = 1) -> None:
         self.counters[name] += n
-        if name in pm.RX_DROP_COUNTERS:
+        if name in RX_DROP_COUNTERS:
             self.counters["QS_RX_BAD"] += n
 
     def statustext(self, severity: int, text: str) -> None:
@@ -554,7 +578,7 @@ class Airframe:
                 due[sid] = nxt if nxt > t else t + max(iv, 1)
                 if sid == _ODO_ID:
                     if odo is None:
-                        odo = pm.odometry_payload(t, self.conv)
+                        odo = odometry_payload(t, self.conv)
                     link.send_frame(_ODO_ID, _ODO_EXTRA, odo)
                     continue
                 msg = built.get(sid)
@@ -650,21 +674,19 @@ class Airframe:
 
     def on_datagram(self, link: Link, data: bytes, addr) -> None:
         if self.key is None:
-            t = pm.fast_hil_actuator_controls(data)  # the per-step command, quickly
+            t = fast_hil_actuator_controls(data)  # the per-step command, quickly
             if t is not None:
                 link.add_peer(addr, time.monotonic())
                 if self.on_actuators(t):
                     self.count("QS_RX_OK")
                 return
-        for item in pm.scan_frames(data):
-            kind = item[0]
-            if kind != "ok":
-                self.count(_JUNK[kind])
+        for item in scan_frames(data):
+            if not isinstance(item, Frame):
+                self.count(_JUNK[item.kind])
                 continue
-            _, frame, msgid, signed = item
+            frame, msgid, signed = item.data, item.msgid, item.signed
             v2 = frame[0] == 0xFD
-            src_sys = frame[5] if v2 else frame[3]
-            src_comp = frame[6] if v2 else frame[4]
+            src_sys, src_comp = item.sysid, item.compid
             if self.key is not None and not self._signature_ok(frame, signed, src_sys, src_comp):
                 continue
             link.add_peer(addr, time.monotonic())
@@ -688,14 +710,14 @@ class Airframe:
         if not signed:
             self.count("QS_RX_UNSIGNED")
             return False
-        if not pm.verify_signature(self.key, frame):
+        if not verify_signature(self.key, frame):
             self.count("QS_RX_BADSIG")
             return False
-        link_id, ts = pm.signature_fields(frame)
+        link_id, ts = signature_fields(frame)
         sk = (link_id, sysid, compid)
         last = self.streams.get(sk)
         if last is None:
-            if ts + 6_000_000 < pm.signing_timestamp():  # a new stream more than 60 s old
+            if ts + 6_000_000 < signing_timestamp():  # a new stream more than 60 s old
                 self.count("QS_RX_REPLAY")
                 return False
             if len(self.streams) >= MAX_STREAMS:
@@ -756,18 +778,18 @@ class Airframe:
         if mid == M.MAVLINK_MSG_ID_COMMAND_LONG:
             self.on_command(link, msg, src_sys, src_comp)
         elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
-            for i in range(len(pm.PARAMS)):
+            for i in range(len(PARAMS)):
                 link.send(self.param_value(i))
         elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
-            i = msg.param_index if msg.param_index >= 0 else pm.PARAM_INDEX.get(msg.param_id, -1)
-            if 0 <= i < len(pm.PARAMS):
+            i = msg.param_index if msg.param_index >= 0 else PARAM_INDEX.get(msg.param_id, -1)
+            if 0 <= i < len(PARAMS):
                 link.send(self.param_value(i))
         elif mid == M.MAVLINK_MSG_ID_PARAM_SET:
-            i = pm.PARAM_INDEX.get(msg.param_id, -1)
+            i = PARAM_INDEX.get(msg.param_id, -1)
             if i < 0:
                 self.count("QS_RX_UNHANDLED")
                 return True
-            ok = self.param_set(pm.PARAMS[i], float(msg.param_value))
+            ok = self.param_set(PARAMS[i], float(msg.param_value))
             link.send(self.param_value(i))
             return ok
         else:
@@ -857,11 +879,11 @@ class Airframe:
         return float(v)
 
     def param_value(self, i: int):
-        p = pm.PARAMS[i]
-        return M.MAVLink_param_value_message(pm.param_id_bytes(p.name), self.param_get(p.name),
-                                             p.mav_type, len(pm.PARAMS), i)
+        p = PARAMS[i]
+        return M.MAVLink_param_value_message(param_id_bytes(p.name), self.param_get(p.name),
+                                             p.mav_type, len(PARAMS), i)
 
-    def param_set(self, p: pm.ParamDef, v: float) -> bool:
+    def param_set(self, p: ParamDef, v: float) -> bool:
         ok = p.writable and math.isfinite(v) and self._apply_param(p.name, v)
         self._packed()
         if not ok:
@@ -1120,7 +1142,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true", help="wall-clock pacing (no lockstep)")
     p.add_argument("--signing-key-file", default=None,
                    help="32-byte signing key (raw, hex or base64); also "
-                        f"${pm.SIGNING_KEY_FILE_ENV} or ${pm.SIGNING_KEY_ENV}")
+                        f"${SIGNING_KEY_FILE_ENV} or ${SIGNING_KEY_ENV}")
     p.add_argument("--home", type=_floats(3), default=None, metavar="LAT,LON,ALT")
     p.add_argument("--motor-map", default=None, metavar="A,B,C,D",
                    help="control channel of paper rotors 1..4 (default 0,1,2,3)")
@@ -1181,7 +1203,7 @@ def config_from_args(a: argparse.Namespace) -> AirframeConfig:
     if a.inertia is not None:
         inertia = np.diag(a.inertia)
     reversible = af.model == "ideal" if a.reversible is None else bool(a.reversible)
-    key = pm.load_signing_key(a.signing_key_file)
+    key = load_signing_key(a.signing_key_file)
     noise = a.imu_noise or (0.0, 0.0)
     cfg = AirframeConfig(
         instance=a.instance,
@@ -1298,7 +1320,7 @@ def run_from_args(a: argparse.Namespace) -> int:
     _setup_logging(a.quiet, a.log_file)
     try:
         cfg = config_from_args(a)
-    except (ValueError, pm.SigningKeyError, OSError) as exc:
+    except (ValueError, SigningKeyError, OSError) as exc:
         print(f"quadswarm airframe: {exc}", file=sys.stderr)
         return 2
     try:

@@ -1,0 +1,236 @@
+"""MAVLink 2 framing without pymavlink objects: the scan of a datagram into frames and
+junk, the frame encoder, and the fast paths of the two per-step messages (ODOMETRY from
+the vehicle, HIL_ACTUATOR_CONTROLS from the ground).
+
+Every frame made here is byte-identical to pymavlink's pack; every frame accepted here
+has a valid checksum. Pure functions: no I/O.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+from collections.abc import Sequence
+from typing import NamedTuple
+
+from protocol.mavlink import NAN21, M
+
+_MAP = M.mavlink_map
+_V2, _V1 = 0xFD, 0xFE
+try:  # pymavlink depends on fastcrc; fall back to its own CRC class otherwise
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+
+    def _crc(data: bytes, extra: int) -> int:
+        return _mcrf4xx(bytes((extra,)), _mcrf4xx(data))
+except Exception:  # pragma: no cover
+    def _crc(data: bytes, extra: int) -> int:
+        c = M.x25crc(bytes(data))
+        c.accumulate(bytes((extra,)))
+        return c.crc
+
+
+class Frame(NamedTuple):
+    """One frame of a datagram with a valid checksum (its signature not yet checked)."""
+
+    data: bytes  # the whole frame, header to signature
+    msgid: int
+    signed: bool
+    sysid: int
+    compid: int
+
+    @property
+    def payload(self) -> bytes:
+        """The payload bytes as sent (MAVLink 2 truncates trailing zeros)."""
+        hdr = 10 if self.data[0] == _V2 else 6
+        return self.data[hdr:hdr + self.data[1]]
+
+
+class Junk(NamedTuple):
+    """Bytes of a datagram that are not a usable frame; ``kind`` is one of JUNK_KINDS."""
+
+    kind: str
+    size: int = 0  # bytes skipped (garbage) or the message id (crc / unknown)
+
+
+#: garbage: not a frame; truncated; crc: bad checksum; unknown: message id not in the
+#: dialect; flags: unknown MAVLink 2 incompatibility flags
+JUNK_KINDS = ("garbage", "truncated", "crc", "unknown", "flags")
+
+
+def scan_frames(data: bytes) -> list[Frame | Junk]:
+    """Split one datagram into :class:`Frame` and :class:`Junk` items, in order.
+
+    After a bad frame the scan resumes at the next byte that could start a frame, so a
+    genuine frame behind junk in the same datagram is found.
+    """
+    out: list[Frame | Junk] = []
+    n = len(data)
+    i = 0
+    while i < n:
+        b = data[i]
+        if b != _V2 and b != _V1:
+            j2, j1 = data.find(b"\xfd", i), data.find(b"\xfe", i)
+            j = min(j for j in (j2, j1, n) if j >= 0)
+            out.append(Junk("garbage", j - i))
+            i = j
+            continue
+        if b == _V2:
+            if n - i < 12:
+                out.append(Junk("truncated"))
+                i += 1
+                continue
+            plen, iflags = data[i + 1], data[i + 2]
+            if iflags & ~1:
+                out.append(Junk("flags"))
+                i += 1
+                continue
+            signed = bool(iflags & 1)
+            flen = 12 + plen + (13 if signed else 0)
+            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+            hdr = 10
+        else:
+            if n - i < 8:
+                out.append(Junk("truncated"))
+                i += 1
+                continue
+            plen = data[i + 1]
+            signed = False
+            flen = 8 + plen
+            msgid = data[i + 5]
+            hdr = 6
+        if i + flen > n:
+            out.append(Junk("truncated"))
+            i += 1
+            continue
+        cls = _MAP.get(msgid)
+        if cls is None:
+            # Without the message's CRC_EXTRA the checksum cannot be checked: skip the frame.
+            out.append(Junk("unknown", msgid))
+            i += flen
+            continue
+        end_crc = i + hdr + plen
+        got = data[end_crc] | (data[end_crc + 1] << 8)
+        if _crc(data[i + 1:end_crc], cls.crc_extra) != got:
+            out.append(Junk("crc", msgid))
+            i += 1
+            continue
+        v2 = b == _V2
+        out.append(Frame(bytes(data[i:i + flen]), msgid, signed,
+                         data[i + (5 if v2 else 3)], data[i + (6 if v2 else 4)]))
+        i += flen
+    return out
+
+
+_ODO_CLS = M.MAVLink_odometry_message
+_ODO_HEAD = struct.Struct("<Qfff4fffffff")
+_ODO_TAIL = struct.Struct("<21f21fBBBBb").pack(
+    *NAN21, *NAN21, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, 0, M.MAV_ESTIMATOR_TYPE_MOCAP,
+    100)
+
+
+def odometry_payload(t_us: int, conv: tuple) -> bytes:
+    """ODOMETRY payload bytes (wire order) as :meth:`Telemetry.odometry` + pymavlink pack
+    would make them (covariances unknown, LOCAL_NED / BODY_FRD, quality 100)."""
+    pos, q, _vn, vb, w = conv
+    return _ODO_HEAD.pack(t_us, pos[0], pos[1], pos[2], q[0], q[1], q[2], q[3],
+                          vb[0], vb[1], vb[2], w[0], w[1], w[2]) + _ODO_TAIL
+
+
+def frame_v2(mav, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+    """A MAVLink 2 frame of ``payload`` with ``mav``'s ids, sequence number and signing state
+    (advances neither; the caller increments ``mav.seq``) — byte-identical to pymavlink."""
+    plen = len(payload)
+    while plen > 1 and payload[plen - 1] == 0:
+        plen -= 1
+    sign = mav.signing.sign_outgoing
+    hdr = bytes((0xFD, plen, 1 if sign else 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                 msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))
+    body = hdr + payload[:plen]
+    crc = _crc(body[1:], crc_extra)
+    frame = body + bytes((crc & 0xFF, crc >> 8))
+    if sign:
+        s = mav.signing
+        frame += bytes((s.link_id,)) + s.timestamp.to_bytes(6, "little")
+        frame += hashlib.sha256(s.secret_key + frame).digest()[:6]
+        s.timestamp += 1
+    return frame
+
+
+_ODO_ID = M.MAVLINK_MSG_ID_ODOMETRY
+_ODO_EXTRA = _ODO_CLS.crc_extra
+_ODO_LEN = _ODO_CLS.unpacker.size
+_HIL_CLS = M.MAVLink_hil_actuator_controls_message
+_HIL_ID = M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+_HIL_PACK = struct.Struct("<QQ16fB")
+_HIL_EXTRA = _HIL_CLS.crc_extra
+assert _HIL_PACK.size == _HIL_CLS.unpacker.size
+
+
+class Odometry:
+    """The ODOMETRY fields the ground agents use (pymavlink names)."""
+
+    __slots__ = ("time_usec", "x", "y", "z", "q", "vx", "vy", "vz", "rollspeed",
+                 "pitchspeed", "yawspeed", "sysid")
+
+    def get_type(self) -> str:
+        return "ODOMETRY"
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
+        return self.sysid
+
+
+def fast_odometry(data: bytes) -> Odometry | None:
+    """An unsigned MAVLink 2 datagram holding exactly one valid ODOMETRY, decoded without
+    pymavlink; None for anything else (the caller then uses the full parser)."""
+    if len(data) < 12 or data[0] != _V2 or data[2] != 0:
+        return None
+    plen = data[1]
+    if len(data) != 12 + plen or (data[7] | (data[8] << 8) | (data[9] << 16)) != _ODO_ID:
+        return None
+    got = data[10 + plen] | (data[11 + plen] << 8)
+    if _crc(data[1:10 + plen], _ODO_EXTRA) != got:
+        return None
+    payload = data[10:10 + plen]
+    if plen < _ODO_LEN:
+        payload = payload + bytes(_ODO_LEN - plen)
+    v = _ODO_HEAD.unpack_from(payload)
+    o = Odometry()
+    o.sysid = data[5]
+    o.time_usec, o.x, o.y, o.z = v[0], v[1], v[2], v[3]
+    o.q = v[4:8]
+    o.vx, o.vy, o.vz, o.rollspeed, o.pitchspeed, o.yawspeed = v[8:14]
+    return o
+
+
+def fast_hil_actuator_controls(data: bytes) -> tuple | None:
+    """The fields of an unsigned MAVLink 2 datagram holding exactly one valid
+    HIL_ACTUATOR_CONTROLS (``(time_usec, flags, 16 controls, mode)``, wire order), decoded
+    without pymavlink or :func:`scan_frames`; None for anything else (the airframe's
+    per-step message; the caller then takes the full path)."""
+    if len(data) < 12 or data[0] != _V2 or data[2] != 0:
+        return None
+    plen = data[1]
+    if len(data) != 12 + plen or (data[7] | (data[8] << 8) | (data[9] << 16)) != _HIL_ID:
+        return None
+    if _crc(data[1:10 + plen], _HIL_EXTRA) != data[10 + plen] | (data[11 + plen] << 8):
+        return None
+    payload = data[10:10 + plen]
+    if plen < _HIL_PACK.size:
+        payload = payload + bytes(_HIL_PACK.size - plen)
+    return _HIL_PACK.unpack_from(payload)
+
+
+def hil_actuator_controls_frame(mav, time_usec: int, controls: Sequence[float], mode: int,
+                                flags: int) -> bytes:
+    """A HIL_ACTUATOR_CONTROLS frame byte-identical to pymavlink's pack (signed if ``mav``
+    signs); advances ``mav.seq``."""
+    ctl = list(controls) + [0.0] * (16 - len(controls))
+    frame = frame_v2(mav, _HIL_ID, _HIL_CLS.crc_extra,
+                     _HIL_PACK.pack(time_usec, flags, *ctl, mode))
+    mav.seq = (mav.seq + 1) % 256
+    return frame
+
+
+__all__ = ["Frame", "Junk", "JUNK_KINDS", "Odometry", "scan_frames", "frame_v2",
+           "odometry_payload", "fast_odometry", "fast_hil_actuator_controls",
+           "hil_actuator_controls_frame"]
