@@ -8,9 +8,11 @@ import pytest
 
 from ground.control import exact as C
 from ground.control.agent import AircraftControl
-from ground.control.flyable import FlyableGains, flyable_swarm_control
+from ground.control.flyable import FlyableGains
+from ground.control.swarm import swarm_control
 from ground.scenario.loader import load_scenario
-from ground.sim.simulate import FlyableController, SwarmModel, run_fixed_step
+from ground.sim.fixed_step import FlyableController, run_fixed_step
+from ground.sim.model import SwarmModel
 
 
 def _agents(s, controller):
@@ -50,12 +52,7 @@ def test_flyable_agents_equal_the_centralised_controller(t_state):
     ROT = np.empty((n, 4))
     DIAG = np.empty((n, C.DIAG_SIZE))
     SAT = np.empty(n, dtype=np.int64)
-    a = model.air
-    flyable_swarm_control(X, eta_d, psi_d, a.mass_kg, a.inertia_kg_m2, a.arm_length_m,
-                          a.yaw_coefficient_m, ref.f_min, ref.f_max, model.g, model.K,
-                          model.C1, model.d, model.a, model.b, ref.chi_floor, ref.P,
-                          ref.yaw_weight, ref.rate_k, ref.rate_max, ref.acc_max,
-                          S1, ROT, DIAG, SAT)
+    swarm_control(X, eta_d, psi_d, ref.params, S1, ROT, DIAG, SAT)
     np.testing.assert_array_equal(rot, ROT)
     np.testing.assert_array_equal(sat, SAT)
 
@@ -85,7 +82,7 @@ def test_pass_one_reports_chi_as_stage_1_evaluates_it():
     near = X[4, 0:3] + [0.0, 0.0, 5.0]
     ag.pass_acceleration(X[4, 0:3], X[4, 3:6], X[4, 6:10], X[4, 10:13], near[None, :],
                          np.zeros((1, 3)), eta_d[4], psi_d[4])
-    assert ag.chi[0] < model.b
+    assert ag.chi[0] < model.control.b
 
 
 def _state_from_row(s, row):

@@ -10,16 +10,17 @@ sinusoidal yaw, so reference derivatives up to 4th order and psi_d', psi_d'' ent
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
 from ground.control import exact as C
+from ground.control.swarm import swarm_stage1
 from ground.scenario.loader import load_scenario, with_overrides
-from ground.scenario.references import Helix, SinusoidYaw, SwarmReference
-from ground.sim.simulate import SwarmModel
+from ground.scenario.references import SwarmReference
+from ground.scenario.trajectories import Helix
+from ground.scenario.yaw import SinusoidYaw
+from ground.sim.model import SwarmModel
 from sitl.model.quaternion import quat_conjugate, quat_multiply
 
 REL_TOL = 1e-5
@@ -38,14 +39,12 @@ def _evaluate(model: SwarmModel, t: float, y: np.ndarray) -> dict:
     n = model.n
     X = y.reshape(n, 13)
     eta_d, psi_d = model.references(t)
-    a = model.air
     S1 = np.empty((n, C.S1_SIZE))
     ACC = np.empty((n, 3))
     JERK = np.empty((n, 3))
     Q = X[:, 6:10] / np.linalg.norm(X[:, 6:10], axis=1)[:, None]
-    C.swarm_stage1(X[:, 0:3].copy(), X[:, 3:6].copy(), Q, X[:, 10:13].copy(),
-                   np.full(n, np.inf), eta_d, psi_d, a.mass_kg, model.g, model.K, model.C1,
-                   model.d, model.a, model.b, -math.inf, S1, ACC, JERK)
+    swarm_stage1(X[:, 0:3].copy(), X[:, 3:6].copy(), Q, X[:, 10:13].copy(), eta_d, psi_d,
+                 model.control, S1, ACC, JERK)
     dg = model.exact_diagnostics(t, X)
     vt = np.empty((n, 3))
     vt_dot = np.empty((n, 3))

@@ -23,8 +23,10 @@ from ground.control.flyable import (
     allocate_thrust_priority,
     attitude_rate_setpoint,
 )
+from ground.control.params import control_params
 from ground.scenario.loader import load_scenario, with_overrides
-from ground.sim.simulate import run_fixed_step
+from ground.scenario.model import Gains
+from ground.sim.fixed_step import run_fixed_step
 from ground.sim.studies import randomized, sweep
 from sitl.model.dynamics import thrust_and_torque
 from sitl.model.quaternion import quat_conjugate, quat_from_euler, quat_multiply
@@ -111,9 +113,11 @@ def _two_aircraft_stage1(distance: float, chi_floor: float) -> np.ndarray:
     eta_d[0] = [0.0, 0.0, 50.0]
     out = np.empty(C.S1_SIZE)
     K = np.full(3, 0.25)
+    gains = Gains(K, np.full(3, 0.5), 1.0, np.ones(3), 1.0, 75.0, 140.0, 1.0)
+    cp = control_params(gains, "exact", mass_kg=0.5, inertia_kg_m2=np.eye(3), arm_length_m=0.25,
+                        yaw_coefficient_m=0.05, rotor_min_n=0.0, rotor_max_n=4.0, g=9.81)
     C.stage1(P[0], V[0], np.zeros(3), np.zeros(3), P, V, np.zeros((2, 3)), np.zeros((2, 3)), 0,
-             eta_d, np.zeros(3), 0.5, 9.81, K, np.full(3, 0.5), 1.0, 75.0, 140.0, chi_floor, out,
-             np.empty(0))
+             eta_d, np.zeros(3), cp._replace(chi_floor=chi_floor), 0, out, np.empty(0))
     return out
 
 

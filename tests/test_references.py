@@ -7,19 +7,17 @@ import math
 import numpy as np
 import pytest
 
-from ground.scenario.references import (
-    ConstantYaw,
+from ground.scenario.references import SwarmReference
+from ground.scenario.smoothstep import smoothstep9
+from ground.scenario.trajectories import (
     Helix,
     Hold,
     Line,
-    LinearYaw,
     Piecewise,
-    SinusoidYaw,
-    SwarmReference,
     Waypoints,
     max_vertical_acceleration,
-    smoothstep9,
 )
+from ground.scenario.yaw import ConstantYaw, LinearYaw, SinusoidYaw
 
 R0 = 25.0
 

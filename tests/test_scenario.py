@@ -10,18 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ground.scenario.loader import (
-    REPO_ROOT,
-    Scenario,
-    ScenarioError,
-    check_scenario,
-    chi_star,
-    generate_sphere_scenario,
-    load_scenario,
-    scenario_from_dict,
-    with_overrides,
-)
-from ground.scenario.references import Helix, Hold, Piecewise
+from ground.scenario.checks import check_scenario, chi_star
+from ground.scenario.generated import generate_sphere_scenario
+from ground.scenario.loader import load_scenario, scenario_from_dict, with_overrides
+from ground.scenario.model import REPO_ROOT, Scenario, ScenarioError
+from ground.scenario.trajectories import Helix, Hold, Piecewise
 from sitl.model.quaternion import quat_from_euler
 
 SCEN = REPO_ROOT / "scenarios"

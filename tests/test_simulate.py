@@ -18,7 +18,9 @@ import pytest
 
 from ground.output.log import read_log
 from ground.scenario.loader import load_scenario, with_overrides
-from ground.sim.simulate import SwarmModel, run_exact, run_fixed_step
+from ground.sim.exact import run_exact
+from ground.sim.fixed_step import run_fixed_step
+from ground.sim.model import SwarmModel
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +43,7 @@ def test_paper_exact_meets_the_acceptance_numbers(paper_exact):
     assert max(s["final_yaw_error_rad"]) < 1e-6
     assert s["min_separation_m"] > 10.0  # reported: ~15.8 m, aircraft 4-5 at ~20 s
     assert s["repulsion_last_active_s"] is not None and s["repulsion_last_active_s"] > 1.0
-    # The design demands signed rotor thrusts of the order of 1e8 N (ERRATA, last section).
+    # The design demands signed rotor thrusts of the order of 1e8 N (docs/errata.md, last section).
     assert s["rotor_thrust_min_N"] < 0.0 and s["rotor_thrust_max_N"] > 1e6
 
 
@@ -66,8 +68,8 @@ def test_paper_exact_outputs_are_complete(paper_exact):
 
 
 def test_tighter_tolerance_does_not_move_the_headline_numbers(paper_exact):
-    """ERRATA: the run must stay finite through the switch and the numbers must not depend on
-    the tolerance. Compared over the first 45 s (through the t = 40 s switch)."""
+    """docs/errata.md: the run must stay finite through the switch and the numbers must not
+    depend on the tolerance. Compared over the first 45 s (through the t = 40 s switch)."""
     s_full, out = paper_exact
     scenario = load_scenario("paper")
     tight = run_exact(scenario, duration_s=45.0, rtol=1e-9, atol=1e-11, progress=False).summary

@@ -11,8 +11,11 @@ import time
 
 import numpy as np
 
-from ground.scenario.loader import generate_sphere_scenario, load_scenario, with_overrides
-from ground.sim.simulate import SwarmModel, run_exact, run_fixed_step
+from ground.scenario.generated import generate_sphere_scenario
+from ground.scenario.loader import load_scenario
+from ground.sim.exact import run_exact
+from ground.sim.fixed_step import run_fixed_step
+from ground.sim.model import SwarmModel
 from sitl.model.dynamics import rk4_step
 
 
@@ -39,17 +42,16 @@ def _physics_row(n: int, seconds: float) -> dict:
     """Raw RK4 physics stepping of n aircraft at 1 kHz with held hover thrusts."""
     s = generate_sphere_scenario(n) if n > 6 else load_scenario("paper")
     m = SwarmModel(s, ideal=False)
-    a = m.air
+    ph = m.physics
     X = m.initial_states()
-    cmd = np.tile((0.25 * a.mass_kg * m.g)[:, None], (1, 4))
+    cmd = np.tile((0.25 * ph.mass * ph.g)[:, None], (1, 4))
     motor = cmd.copy()
     frozen = np.zeros(n, dtype=np.bool_)
     steps = int(seconds * 1000)
     t0 = time.perf_counter()
     for _ in range(steps):
-        X, motor = rk4_step(X, motor, cmd, 1e-3, a.mass_kg, a.inertia_kg_m2, a.inertia_inv,
-                            a.arm_length_m, a.yaw_coefficient_m, a.motor_time_constant_s,
-                            m.g, frozen)
+        X, motor = rk4_step(X, motor, cmd, 1e-3, ph.mass, ph.J, ph.Jinv, ph.L, ph.E, ph.tau_m,
+                            ph.g, frozen)
     wall = time.perf_counter() - t0
     return {"case": f"RK4 physics 1 kHz, N={n}", "mode": "physics", "n_aircraft": n,
             "sim_s": seconds, "wall_s": wall, "sim_s_per_wall_s": seconds / wall}
@@ -107,4 +109,4 @@ def _print(rows: list[dict]) -> None:
         print(f"  {r['case']}: {r['steps']} adaptive steps, {r['wall_us_per_step']:.0f} us/step")
 
 
-__all__ = ["bench_sim", "with_overrides"]
+__all__ = ["bench_sim"]

@@ -1,4 +1,4 @@
-"""The coordination controller of Section IV (exact design), corrected per ERRATA.md.
+"""The coordination controller of Section IV (exact design), corrected per docs/errata.md.
 
 Stage 1 (Section IV-A) computes, for aircraft i, the bounded thrust f_i (42), the collision
 avoiding Omega_i (35) with beta (31), Phi_i (38) and the desired roll/pitch (44)-(45). It is
@@ -11,18 +11,21 @@ z (51), Psibar (59, errata item 3), omegabar (61) and tau_ie (63).
 What aircraft i reads (and nothing else): its own state, its own reference (eta_id and
 derivatives up to 4th order, psi_id up to 2nd) and its neighbours' position, velocity,
 acceleration and jerk — the neighbour arrays of :func:`stage1` (one aircraft's distributed
-form: :class:`ground.control.agent.AircraftControl`). Neighbours with chi_ij >= b have
+form: :class:`ground.control.agent.AircraftControl`; the whole swarm's:
+:mod:`ground.control.swarm`). Neighbours with chi_ij >= b have
 beta = beta' = beta'' = beta''' = 0 (Remark 4.2) and are skipped after one dot product.
 
 Accelerations and jerks depend on stage-1 results of every aircraft, so a swarm evaluation
-runs stage 1 in three passes (see :func:`swarm_stage1`): order 0 gives every f_j and thus
-every acceleration, order 1 every fdot_j and thus every jerk, order 2 everything. A jet's
-order k depends only on inputs of order <= k, so each pass is exact for the orders it keeps.
+runs stage 1 in three passes (see :func:`ground.control.swarm.swarm_stage1`): order 0 gives
+every f_j and thus every acceleration, order 1 every fdot_j and thus every jerk, order 2
+everything. A jet's order k depends only on inputs of order <= k, so each pass is exact for
+the orders it keeps.
 """
 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
@@ -38,6 +41,9 @@ from sitl.model.quaternion import (
     quat_from_euler,
     quat_multiply,
 )
+
+if TYPE_CHECKING:  # params imports the flyable gains, which import this module
+    from ground.control.params import ControlParams
 
 _JIT = {"cache": True}
 
@@ -81,8 +87,7 @@ def _put(arr: np.ndarray, k: int, v: jt.Jet) -> None:
 def stage1(
     p: np.ndarray, v: np.ndarray, acc: np.ndarray, jerk: np.ndarray,
     nb_p: np.ndarray, nb_v: np.ndarray, nb_a: np.ndarray, nb_j: np.ndarray, skip: int,
-    eta_d: np.ndarray, psi_d: np.ndarray, m: float, g: float,
-    K: np.ndarray, C1: np.ndarray, d: float, a: float, b: float, chi_floor: float,
+    eta_d: np.ndarray, psi_d: np.ndarray, cp: ControlParams, i: int,
     out: np.ndarray, chi_out: np.ndarray,
 ) -> None:
     """Stage 1 of aircraft i with exact time derivatives; writes a row of layout ``S1_*``.
@@ -90,12 +95,15 @@ def stage1(
     p, v, acc, jerk: own position and its derivatives (3,). nb_*: neighbours (M,3); row
     ``skip`` is aircraft i itself when the whole swarm is passed (-1: none).
     eta_d: (5,3) own reference and its derivatives; psi_d: (3,) yaw reference jet.
+    cp: the controller's parameters, aircraft i is its row ``i``.
     chi_out: receives chi_ij of every neighbour row (an empty array: not wanted); a
     distributed agent uses it to know which neighbours' derivatives it needs.
 
     eta_1ie, v_1ie (19); Delta_i (27); chi_ij (26); beta (31); Omega_i (35); Phi_i (38);
     f_i (42); alpha_phi (44); alpha_theta (45); alpha_psi = psi_id (22).
     """
+    m, g = cp.mass[i], cp.g[i]
+    K, C1, d, a, b, chi_floor = cp.K, cp.C1, cp.d, cp.a, cp.b, cp.chi_floor
     # Tracking errors (19) as jets: e = (e, e', e''), ve = (ve, ve', ve'').
     work = np.empty((6, 3, 3))  # one allocation for every jet vector below
     e = work[0]
@@ -248,8 +256,8 @@ def B_matrix(z: np.ndarray) -> np.ndarray:
 
 @njit(**_JIT)
 def stage2_exact(
-    s1: np.ndarray, q: np.ndarray, w: np.ndarray, m: float, J: np.ndarray,
-    c2: float, Gamma: np.ndarray, out_diag: np.ndarray,
+    s1: np.ndarray, q: np.ndarray, w: np.ndarray, cp: ControlParams, i: int,
+    out_diag: np.ndarray,
 ) -> tuple[float, np.ndarray]:
     """Exact stage 2: total thrust f (42) and torque tau (58, corrected).
 
@@ -260,6 +268,7 @@ def stage2_exact(
     the attitude error angle; omegabar and its derivative; R1(z)^T vartheta and its
     derivative (the last four for the derivative tests and the logs).
     """
+    m, J, c2, Gamma = cp.mass[i], cp.J[i], cp.c2, cp.Gamma
     alpha_q, vt, vt_dot = desired_attitude(s1)
     z = error_quaternion(alpha_q, q)
     z0 = z[0]
@@ -296,26 +305,28 @@ def stage2_exact(
     vt_b_dot = matTvec(Rz, vt_dot) - cross(w, vt_b)
     Jw = matvec(J, w)
     tau = cross(w, Jw) + matvec(J, vt_b_dot + tau_ie)  # (58) corrected
-    out_diag[0] = (z0 - 1.0) ** 2 + zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2 + 0.5 * (
+    out_diag[D_V2] = (z0 - 1.0) ** 2 + zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2 + 0.5 * (
         w_tilde[0] ** 2 / Gamma[0] + w_tilde[1] ** 2 / Gamma[1] + w_tilde[2] ** 2 / Gamma[2]
     )
-    out_diag[1] = 2.0 * math.atan2(math.sqrt(zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2), abs(z0))
-    out_diag[2:5] = wbar
-    out_diag[5:8] = wbar_dot
-    out_diag[8:11] = vt_b
-    out_diag[11:14] = vt_b_dot
+    out_diag[D_ATT_ERR] = 2.0 * math.atan2(math.sqrt(zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2),
+                                           abs(z0))
+    out_diag[D_WBAR:D_WBAR + 3] = wbar
+    out_diag[D_WBAR_DOT:D_WBAR_DOT + 3] = wbar_dot
+    out_diag[D_VT_B:D_VT_B + 3] = vt_b
+    out_diag[D_VT_B_DOT:D_VT_B_DOT + 3] = vt_b_dot
     return f, tau
 
 
 @njit(**_JIT)
-def thrust_derivative(order: int, q: np.ndarray, w: np.ndarray, s1: np.ndarray, m: float,
-                      f_cap: float, g: float) -> np.ndarray:
+def thrust_derivative(order: int, q: np.ndarray, w: np.ndarray, s1: np.ndarray,
+                      cp: ControlParams, i: int) -> np.ndarray:
     """The aircraft's acceleration (order 0) or jerk (order 1) under its stage-1 thrust.
 
     acc = f R1(q) e3 / m - g e3 (1); jerk = (fdot R1(q) e3 + f R1(q) (omega x e3)) / m.
-    The applied thrust is f of the stage-1 row, limited to ``f_cap`` (a capped thrust has
-    zero rate).
+    The applied thrust is f of the stage-1 row, limited to ``cp.f_cap[i]`` (a capped thrust
+    has zero rate).
     """
+    m, f_cap, g = cp.mass[i], cp.f_cap[i], cp.g[i]
     R = R1(q)
     fa, fa_dot = s1[S1_F], s1[S1_F + 1]
     if fa > f_cap:
@@ -330,73 +341,6 @@ def thrust_derivative(order: int, q: np.ndarray, w: np.ndarray, s1: np.ndarray, 
         for k in range(3):
             out[k] = (fa_dot * R[k, 2] + fa * (R[k, 0] * w[1] - R[k, 1] * w[0])) / m
     return out
-
-
-@njit(**_JIT)
-def swarm_stage1(
-    P: np.ndarray, V: np.ndarray, Q: np.ndarray, W: np.ndarray, f_cap: np.ndarray,
-    eta_d: np.ndarray, psi_d: np.ndarray, mass: np.ndarray, g: float,
-    K: np.ndarray, C1: np.ndarray, d: float, a: float, b: float, chi_floor: float,
-    S1: np.ndarray, ACC: np.ndarray, JERK: np.ndarray,
-) -> None:
-    """Stage 1 of every aircraft in three passes (module docstring), centralised.
-
-    Aircraft i only sees row i of P, V, Q, W and of its reference plus neighbour positions,
-    velocities, accelerations and jerks. The thrust that produces an aircraft's acceleration
-    is its stage-1 f, limited to ``f_cap[i]`` (inf for the exact design's ideal rotors; a
-    capped thrust has zero rate).
-    Fills S1 (N, S1_SIZE) and the accelerations/jerks ACC, JERK (N,3).
-    """
-    n = P.shape[0]
-    ACC[:] = 0.0
-    JERK[:] = 0.0
-    no_chi = np.empty(0)
-    for order in range(3):
-        for i in range(n):
-            stage1(P[i], V[i], ACC[i], JERK[i], P, V, ACC, JERK, i, eta_d[i], psi_d[i],
-                   mass[i], g, K, C1, d, a, b, chi_floor, S1[i], no_chi)
-        if order == 2:
-            break
-        for i in range(n):
-            if order == 0:
-                ACC[i] = thrust_derivative(0, Q[i], W[i], S1[i], mass[i], f_cap[i], g)
-            else:
-                JERK[i] = thrust_derivative(1, Q[i], W[i], S1[i], mass[i], f_cap[i], g)
-
-
-@njit(**_JIT)
-def unpack_swarm(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Positions, velocities, unit quaternions and body rates of a swarm state (N,13)."""
-    n = X.shape[0]
-    Q = np.empty((n, 4))
-    for i in range(n):
-        q = X[i, 6:10]
-        Q[i] = q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
-    return X[:, 0:3].copy(), X[:, 3:6].copy(), Q, X[:, 10:13].copy()
-
-
-@njit(**_JIT)
-def exact_closed_loop(
-    X: np.ndarray, eta_d: np.ndarray, psi_d: np.ndarray, mass: np.ndarray, J: np.ndarray,
-    L: np.ndarray, E: np.ndarray, g: float,
-    K: np.ndarray, C1: np.ndarray, c2: float, Gamma: np.ndarray, d: float, a: float, b: float,
-    S1: np.ndarray, ROTOR: np.ndarray, DIAG: np.ndarray,
-) -> None:
-    """Evaluate the exact controller of every aircraft on swarm state X (N,13).
-
-    Writes S1 (stage-1 rows), ROTOR (N,4) rotor thrusts by (67), DIAG (N, DIAG_SIZE) as in
-    :func:`stage2_exact`.
-    """
-    n = X.shape[0]
-    P, V, Q, W = unpack_swarm(X)
-    ACC = np.empty((n, 3))
-    JERK = np.empty((n, 3))
-    f_cap = np.full(n, math.inf)
-    swarm_stage1(P, V, Q, W, f_cap, eta_d, psi_d, mass, g, K, C1, d, a, b,
-                 -math.inf, S1, ACC, JERK)
-    for i in range(n):
-        f, tau = stage2_exact(S1[i], Q[i], W[i], mass[i], J[i], c2, Gamma, DIAG[i])
-        ROTOR[i] = allocate_rotors(f, tau, L[i], E[i])
 
 
 @njit(**_JIT)

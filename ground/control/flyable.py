@@ -1,10 +1,10 @@
 """The flyable coordination controller: the paper's stage 1 with a bounded attitude stage.
 
-The exact design's stage 2 cannot be flown at 250 Hz with rotors in [0, f_max] (ERRATA.md,
-last section). This controller keeps stage 1 exactly — f_i (42), Omega_i (35) with beta
-(31), alpha_q (44)-(45), (24) and its exact body rate vartheta (49) — and replaces stage 2
-with the cascade real autopilots use (PX4's multicopter attitude and rate controllers are
-the model), each stage with a documented limit:
+The exact design's stage 2 cannot be flown at 250 Hz with rotors in [0, f_max]
+(docs/errata.md, last section). This controller keeps stage 1 exactly — f_i (42), Omega_i
+(35) with beta (31), alpha_q (44)-(45), (24) and its exact body rate vartheta (49) — and
+replaces stage 2 with the cascade real autopilots use (PX4's multicopter attitude and rate
+controllers are the model), each stage with a documented limit:
 
 1. Attitude loop (:func:`attitude_rate_setpoint`). The desired attitude alpha_q is split
    into a reduced attitude (the shortest rotation that aligns the thrust axis R1(q) e3 with
@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
@@ -43,13 +44,21 @@ from ground.control.exact import (
     D_VT_B_DOT,
     D_WBAR,
     D_WBAR_DOT,
-    S1_F,
     desired_attitude,
     error_quaternion,
-    swarm_stage1,
-    unpack_swarm,
 )
-from sitl.model.quaternion import R1, cross, matTvec, matvec, quat_conjugate, quat_multiply
+from sitl.model.quaternion import (
+    R1,
+    cross,
+    matTvec,
+    matvec,
+    quat_conjugate,
+    quat_multiply,
+    quat_normalize,
+)
+
+if TYPE_CHECKING:  # params imports FlyableGains from here
+    from ground.control.params import ControlParams
 
 _JIT = {"cache": True}
 
@@ -96,8 +105,7 @@ def _shortest_arc(u: np.ndarray, v: np.ndarray) -> np.ndarray:
         ax = ax / math.sqrt(ax[0] ** 2 + ax[1] ** 2 + ax[2] ** 2)
         return np.array([0.0, ax[0], ax[1], ax[2]])
     w = cross(u, v)
-    q = np.array([1.0 + c, w[0], w[1], w[2]])
-    return q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    return quat_normalize(np.array([1.0 + c, w[0], w[1], w[2]]))
 
 
 @njit(**_JIT)
@@ -173,16 +181,18 @@ def allocate_thrust_priority(
 
 @njit(**_JIT)
 def flyable_stage2(
-    s1: np.ndarray, q: np.ndarray, w: np.ndarray, J: np.ndarray,
-    P: np.ndarray, yaw_weight: float, rate_k: np.ndarray, rate_max: np.ndarray,
-    accel_ff_max: float, out_diag: np.ndarray,
+    s1: np.ndarray, q: np.ndarray, w: np.ndarray, cp: ControlParams, i: int,
+    out_diag: np.ndarray,
 ) -> np.ndarray:
     """Bounded attitude stage (module docstring, steps 1-2): body torque of one aircraft.
 
-    out_diag (controller.DIAG_SIZE): attitude error terms (z0-1)^2 + |zbar|^2, the attitude
+    out_diag (exact.DIAG_SIZE): attitude error terms (z0-1)^2 + |zbar|^2, the attitude
     error angle, the rate setpoint (in the omegabar slot), R1(z)^T vartheta and its
-    derivative.
+    derivative. cp: the controller's parameters (:class:`ground.control.params.ControlParams`),
+    the aircraft is its row ``i``.
     """
+    J, P, yaw_weight, rate_k = cp.J[i], cp.P, cp.yaw_weight, cp.rate_k
+    rate_max, accel_ff_max = cp.rate_max, cp.accel_ff_max
     alpha_q, vt, vt_dot = desired_attitude(s1)
     z = error_quaternion(alpha_q, q)
     Rz = R1(z)
@@ -203,31 +213,3 @@ def flyable_stage2(
     out_diag[D_VT_B:D_VT_B + 3] = vt_b
     out_diag[D_VT_B_DOT:D_VT_B_DOT + 3] = vt_b_dot
     return tau
-
-
-@njit(**_JIT)
-def flyable_swarm_control(
-    X: np.ndarray, eta_d: np.ndarray, psi_d: np.ndarray, mass: np.ndarray, J: np.ndarray,
-    L: np.ndarray, E: np.ndarray, f_min: np.ndarray, f_max: np.ndarray, g: float,
-    K: np.ndarray, C1: np.ndarray, d: float, a: float, b: float, chi_floor: float,
-    P: np.ndarray, yaw_weight: float, rate_k: np.ndarray, rate_max: np.ndarray,
-    accel_ff_max: float, S1: np.ndarray, ROTOR: np.ndarray, DIAG: np.ndarray, SAT: np.ndarray,
-) -> None:
-    """Flyable controller of every aircraft on swarm state X (N,13): rotor commands ROTOR.
-
-    Stage 1 runs as in the exact design (three passes for accelerations and jerks), with
-    each aircraft's applied thrust capped at 4 f_max and the finite beta guard at chi_floor.
-    """
-    n = X.shape[0]
-    P_, V_, Q, W = unpack_swarm(X)
-    ACC = np.empty((n, 3))
-    JERK = np.empty((n, 3))
-    f_cap = 4.0 * f_max
-    swarm_stage1(P_, V_, Q, W, f_cap, eta_d, psi_d, mass, g, K, C1, d, a, b, chi_floor,
-                 S1, ACC, JERK)
-    for i in range(n):
-        tau = flyable_stage2(S1[i], Q[i], W[i], J[i], P, yaw_weight, rate_k, rate_max,
-                             accel_ff_max, DIAG[i])
-        rot, flags = allocate_thrust_priority(S1[i, S1_F], tau, L[i], E[i], f_min[i], f_max[i])
-        ROTOR[i] = rot
-        SAT[i] = flags

@@ -20,8 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.scenario.loader import InitialState, Scenario, check_scenario, with_overrides
-from ground.sim.simulate import run_fixed_step
+from ground.scenario.checks import check_scenario
+from ground.scenario.loader import with_overrides
+from ground.scenario.model import Scenario
+from ground.sim.fixed_step import run_fixed_step
 from sitl.model.quaternion import euler_from_quat, quat_multiply
 
 RECOVERY_S = 3.0  # saturation is expected only while recovering from the initial attitude
@@ -200,4 +202,4 @@ def degrade(scenario: Scenario, out_dir: Path, *, jobs: int = 2,
     return rows
 
 
-__all__ = ["InitialState", "degrade", "degrade_cases", "evaluate", "randomized", "sweep"]
+__all__ = ["degrade", "degrade_cases", "evaluate", "randomized", "sweep"]
