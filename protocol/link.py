@@ -15,7 +15,10 @@ one for peers:
 
 Frames go to every current peer. :meth:`frames` splits a datagram into checked frames and
 counts what it refused by reason in ``rx_refused`` (the junk kinds of
-``protocol.framing.JUNK_KINDS`` and the signing reasons "unsigned", "badsig", "replay").
+``protocol.framing.JUNK_KINDS``, the signing reasons "unsigned", "badsig", "replay",
+"decode" and "socket"); an ``on_refused`` callback sees each refusal as it happens (the
+vehicle counts them into its QS_RX_* parameters). Links of one endpoint that must share
+replay protection (the vehicle's offboard and GCS links) share one ``verifier``.
 
 I/O: sockets only; no threads but the optional background name lookup.
 """
@@ -28,7 +31,7 @@ import socket
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Collection, Iterator
 
 from protocol.framing import Frame, frame_v2, scan_frames
 from protocol.mavlink import M
@@ -62,7 +65,9 @@ class MavlinkLink:
 
     def __init__(self, sock: socket.socket, sysid: int, compid: int, *,
                  key: bytes | None = None, link_id: int = 0, name: str = "mavlink",
-                 max_peers: int = MAX_PEERS, peer_expiry_s: float = PEER_EXPIRY_S) -> None:
+                 max_peers: int = MAX_PEERS, peer_expiry_s: float = PEER_EXPIRY_S,
+                 verifier: StreamVerifier | None = None,
+                 on_refused: Callable[[str], None] | None = None) -> None:
         self.name = name
         self.sock = sock
         self.mav = M.MAVLink(None, sysid, compid)
@@ -70,7 +75,10 @@ class MavlinkLink:
         configure_signing(self.mav, key, link_id)
         self.key = key
         self.signing = key is not None
-        self.verifier = StreamVerifier(key) if key is not None else None
+        if key is not None and verifier is None:
+            verifier = StreamVerifier(key)
+        self.verifier = verifier if key is not None else None
+        self.on_refused = on_refused
         self.max_peers = max_peers
         self.peer_expiry_s = peer_expiry_s
         self.default_peer: Address | None = None
@@ -148,26 +156,29 @@ class MavlinkLink:
             self.peer_list = list(self.peers)
 
     # -- sending --------------------------------------------------------------------------
-    def _stamp(self) -> None:
-        if self.signing:
-            s = self.mav.signing
-            ts = signing_timestamp()
-            if ts > s.timestamp:
-                s.timestamp = ts
-
+    # pack / pack_payload / send_payload are written out (no shared helper): they are the
+    # per-step path of every lockstep endpoint
     def pack(self, msg) -> bytes:
         """The frame of a pymavlink message; takes a sequence number."""
-        self._stamp()
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) & 0xFF
+        mav = self.mav
+        if self.signing:
+            ts = signing_timestamp()
+            if ts > mav.signing.timestamp:
+                mav.signing.timestamp = ts
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
         return buf
 
     def pack_payload(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
         """The frame of wire-order payload bytes (``protocol.framing.frame_v2``); takes a
         sequence number."""
-        self._stamp()
-        buf = frame_v2(self.mav, msgid, crc_extra, payload)
-        self.mav.seq = (self.mav.seq + 1) & 0xFF
+        mav = self.mav
+        if self.signing:
+            ts = signing_timestamp()
+            if ts > mav.signing.timestamp:
+                mav.signing.timestamp = ts
+        buf = frame_v2(mav, msgid, crc_extra, payload)
+        mav.seq = (mav.seq + 1) & 0xFF
         return buf
 
     def send(self, msg) -> None:
@@ -175,8 +186,22 @@ class MavlinkLink:
         self.send_bytes(self.pack(msg))
 
     def send_payload(self, msgid: int, crc_extra: int, payload: bytes) -> None:
-        """Frame ``payload`` and send it to every peer (the per-step hot path)."""
-        self.send_bytes(self.pack_payload(msgid, crc_extra, payload))
+        """Frame ``payload`` and send it to every peer (the per-step hot path:
+        :meth:`pack_payload` and :meth:`send_bytes` written out)."""
+        mav = self.mav
+        if self.signing:
+            ts = signing_timestamp()
+            if ts > mav.signing.timestamp:
+                mav.signing.timestamp = ts
+        buf = frame_v2(mav, msgid, crc_extra, payload)
+        mav.seq = (mav.seq + 1) & 0xFF
+        sock = self.sock
+        for addr in self.peer_list:
+            try:
+                sock.sendto(buf, addr)
+                self.tx_frames += 1
+            except OSError:
+                self.tx_errors += 1
 
     def send_bytes(self, buf: bytes) -> None:
         """Send a framed datagram to every peer (send errors are counted, not raised)."""
@@ -197,6 +222,12 @@ class MavlinkLink:
             self.tx_errors += 1
 
     # -- receiving ------------------------------------------------------------------------
+    def refuse(self, why: str) -> None:
+        """Count a refused datagram, frame or byte run (``rx_refused``, ``on_refused``)."""
+        self.rx_refused[why] += 1
+        if self.on_refused is not None:
+            self.on_refused(why)
+
     def recv(self, size: int = 65535) -> tuple[bytes, Address] | None:
         """The next datagram waiting on the socket, or None."""
         try:
@@ -204,32 +235,41 @@ class MavlinkLink:
         except (BlockingIOError, InterruptedError):
             return None
         except OSError:  # e.g. ICMP port unreachable reported on a UDP socket
-            self.rx_refused["socket"] += 1
+            self.refuse("socket")
             return None
 
-    def frames(self, data: bytes) -> Iterator[Frame]:
+    def frames(self, data: bytes, msgids: Collection[int] | None = None) -> Iterator[Frame]:
         """The frames of a datagram that pass the checksum and (with signing) the signature
-        checks; what is refused is counted in ``rx_refused`` by reason."""
+        checks; what is refused is counted by reason (:meth:`refuse`). With ``msgids``,
+        valid frames of other messages are skipped before the signature check, uncounted
+        (a receiver that waits for one message)."""
         verifier = self.verifier
         for item in scan_frames(data):
             if not isinstance(item, Frame):
-                self.rx_refused[item.kind] += 1
+                self.refuse(item.kind)
+                continue
+            if msgids is not None and item.msgid not in msgids:
                 continue
             if verifier is not None:
                 why = verifier.check(item.data, item.signed, item.sysid, item.compid)
                 if why is not None:
-                    self.rx_refused[why] += 1
+                    self.refuse(why)
                     continue
             yield item
 
     def decode(self, frame: Frame):
-        """The pymavlink message of a checked frame, or None (counted as "decode") when
-        pymavlink refuses what the scan accepted."""
+        """The pymavlink message of a checked frame, or None (refused as "decode") when
+        pymavlink refuses what the scan accepted. ``get_signed()`` is True for a frame
+        whose signature the link verified."""
         try:
-            return self._rxd.decode(bytearray(frame.data))
+            msg = self._rxd.decode(bytearray(frame.data))
         except Exception:  # noqa: BLE001 - pymavlink raises plain Exceptions
-            self.rx_refused["decode"] += 1
+            self.refuse("decode")
             return None
+        if self.verifier is not None and frame.signed:  # verified by frames(): say so, as
+            msg._signed = True  # pymavlink's own check would (``get_signed()``)
+            msg._link_id = frame.data[-13]
+        return msg
 
     # -- lifetime -------------------------------------------------------------------------
     def fileno(self) -> int:

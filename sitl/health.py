@@ -23,15 +23,13 @@ import time
 from dataclasses import dataclass
 
 from protocol import ports
-from protocol.framing import Frame, scan_frames
+from protocol.link import MavlinkLink
 from protocol.mavlink import M
 from protocol.signing import (
     SIGNING_KEY_ENV,
     SIGNING_KEY_FILE_ENV,
     SigningKeyError,
     load_signing_key,
-    signing_timestamp,
-    verify_signature,
 )
 
 DEFAULT_TIMEOUT_S = 3.0
@@ -40,6 +38,7 @@ RETRY_S = 0.5
 #: link, so its signed stream never shares replay-protection state with the ground agent's.
 PROBE_COMPONENT_ID = M.MAV_COMP_ID_USER1
 PROBE_LINK_ID = 7
+_HEARTBEAT = (M.MAVLINK_MSG_ID_HEARTBEAT,)
 
 
 @dataclass
@@ -55,41 +54,33 @@ def probe(port: int, host: str = "127.0.0.1", timeout_s: float = DEFAULT_TIMEOUT
     """Ask the airframe at ``host:port`` for a HEARTBEAT; see the module docstring."""
     t0 = time.monotonic()
     end = t0 + timeout_s
-    mav = M.MAVLink(None, ports.GROUND_SYSTEM_ID, PROBE_COMPONENT_ID)
-    rx = M.MAVLink(None, ports.GROUND_SYSTEM_ID, PROBE_COMPONENT_ID)
-    if key is not None:
-        mav.signing.secret_key = key
-        mav.signing.sign_outgoing = True
-        mav.signing.link_id = PROBE_LINK_ID
-        rx.signing.secret_key = key
-    heartbeat = mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
-                                     M.MAV_STATE_ACTIVE)
-    # target 0/0: the probe does not know the airframe's system id, the airframe accepts
-    # broadcast commands
-    request = mav.command_long_encode(0, 0, M.MAV_CMD_REQUEST_MESSAGE, 0,
-                                      float(M.MAVLINK_MSG_ID_HEARTBEAT), 0, 0, 0, 0, 0, 0)
-    sent = datagrams = bad = refused = 0
     try:
         addr = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
     except OSError as exc:
         return ProbeResult(False, f"cannot resolve {host}: {exc}")
+    sent = datagrams = refused = 0
     # a connected socket: the kernel picks the source address and reports ICMP
     # port-unreachable, so "nothing listening" is told apart from "no answer"
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.connect(addr)
+        link = MavlinkLink(sock, ports.GROUND_SYSTEM_ID, PROBE_COMPONENT_ID, key=key,
+                           link_id=PROBE_LINK_ID, name="health")
+        mav = link.mav
+        heartbeat = mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         M.MAV_STATE_ACTIVE)
+        # target 0/0: the probe does not know the airframe's system id, the airframe
+        # accepts broadcast commands
+        request = mav.command_long_encode(0, 0, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                          float(M.MAVLINK_MSG_ID_HEARTBEAT), 0, 0, 0, 0, 0, 0)
         next_send = 0.0
         now = time.monotonic()
         while sent == 0 or (now := time.monotonic()) < end:  # always one request
             if now >= next_send:
                 for msg in (heartbeat, request):
-                    if key is not None:
-                        mav.signing.timestamp = max(mav.signing.timestamp,
-                                                    signing_timestamp())
                     try:
-                        sock.send(msg.pack(mav))
+                        sock.send(link.pack(msg))
                     except ConnectionRefusedError:
                         refused += 1
-                    mav.seq = (mav.seq + 1) & 0xFF
                 sent += 1
                 next_send = now + RETRY_S
             r, _, _ = select.select([sock], [], [], max(0.0, min(end, next_send) - now))
@@ -101,25 +92,17 @@ def probe(port: int, host: str = "127.0.0.1", timeout_s: float = DEFAULT_TIMEOUT
                 refused += 1
                 continue
             datagrams += 1
-            for item in scan_frames(data):
-                if not isinstance(item, Frame) or item.msgid != M.MAVLINK_MSG_ID_HEARTBEAT:
-                    continue
-                frame, signed = item.data, item.signed
-                if key is not None and not (signed and verify_signature(key, frame)):
-                    bad += 1
-                    continue
-                try:
-                    m = rx.decode(bytearray(frame))
-                except Exception:  # noqa: BLE001 - pymavlink raises plain Exceptions
-                    bad += 1
-                    continue
-                if m.type == M.MAV_TYPE_GCS:
+            for frame in link.frames(data, msgids=_HEARTBEAT):
+                m = link.decode(frame)
+                if m is None or m.type == M.MAV_TYPE_GCS:
                     continue
                 sysid = m.get_srcSystem()
                 dt = time.monotonic() - t0
                 return ProbeResult(True, f"{host}:{port} is up: system {sysid}, type "
                                          f"{m.type}, state {m.system_status} "
                                          f"({dt * 1000:.0f} ms)", sysid, dt)
+        r = link.rx_refused
+        bad = r["unsigned"] + r["badsig"] + r["replay"] + r["decode"]
     why = [f"no HEARTBEAT from {host}:{port} within {timeout_s:g} s",
            f"{sent} request(s) sent", f"{datagrams} datagram(s) received"]
     if refused:

@@ -2,19 +2,23 @@
 
 ``airframe_factory``
     ``start(*args, scenario="hover", realtime=False, key=None, client_key=<key>, env=None)``
-    starts ``python -m sitl.vehicle.airframe`` on a free port of 127.0.0.1 with its telemetry
-    going to
-    a fresh :class:`MavClient` socket (also on a free port), waits for its ready line and
-    returns an :class:`AirframeProcess` (``.client``, ``.addr``, ``.sysid``, ``.stop()``).
+    starts ``quadswarm airframe`` (``python -m ground.cli airframe``, as users run it) on a
+    free port of 127.0.0.1 with its telemetry going to a fresh :class:`MavClient` socket
+    (also on a free port), waits for its ready line and returns an :class:`AirframeProcess`
+    (``.client``, ``.addr``, ``.sysid``, ``.stop()``).
     Every process it started is stopped (SIGTERM, then SIGKILL) at the end of the test.
 ``airframe``
     one default airframe (the ``hover`` scenario, lockstep).
 ``mav_client``
     the :class:`MavClient` of ``airframe``.
 
-:class:`MavClient` is a small synchronous MAVLink 2 client (pymavlink encode/decode, one
+:class:`MavClient` is a small synchronous MAVLink 2 client on a
+:class:`protocol.link.MavlinkLink` (its sequence numbers, signing and receive checks; one
 datagram at a time): ``send``, ``recv``, ``wait``, ``command``, ``arm``, ``param_get``,
 ``param_set``, ``actuators``, ``lockstep_run``.
+
+The subprocess starts the ground's command line, not an import of it: this module stays in
+the vehicle's layer.
 """
 
 from __future__ import annotations
@@ -37,10 +41,10 @@ except ImportError:  # pragma: no cover
 
 from protocol import mavlink as pm
 from protocol import ports
-from protocol.framing import Frame, scan_frames
+from protocol.link import MavlinkLink
 from protocol.mavlink import M
 from protocol.params import PARAM_INDEX, PARAMS, param_id_bytes
-from protocol.signing import SIGNING_KEY_ENV, signing_timestamp
+from protocol.signing import SIGNING_KEY_ENV
 
 READY_TIMEOUT_S = 120.0  # a cold numba cache compiles the physics first
 
@@ -83,34 +87,28 @@ class MavClient:
     def __init__(self, sock: socket.socket, target: tuple[str, int] | None = None,
                  sysid: int = ports.GROUND_SYSTEM_ID, compid: int = ports.GROUND_COMPONENT_ID,
                  key: bytes | None = None, link_id: int = 0, target_sysid: int = 1) -> None:
+        self.link = MavlinkLink(sock, sysid, compid, key=key, link_id=link_id, name="client")
         self.sock = sock
         self.target = target
         self.target_sysid = target_sysid
-        self.mav = M.MAVLink(None, sysid, compid)
-        self.rx = M.MAVLink(None, sysid, compid)
+        self.mav = self.link.mav  # the encoder: ``mav.<message>_encode(...)``
         self.key = key
-        if key is not None:
-            self.mav.signing.secret_key = key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.link_id = link_id
-            self.mav.signing.timestamp = signing_timestamp()
-            self.rx.signing.secret_key = key
-            self.rx.signing.timestamp = signing_timestamp()
-        self.rejected = 0  # frames that failed to decode here (e.g. bad signature)
         self.log: list = []  # every message received, in order
 
     @property
     def port(self) -> int:
         return self.sock.getsockname()[1]
 
+    @property
+    def rejected(self) -> int:
+        """Frames refused here (junk, bad or missing signature, replay, undecodable)."""
+        return sum(self.link.rx_refused.values())
+
     # -- sending ------------------------------------------------------------------------
 
     def pack(self, msg) -> bytes:
-        if self.key is not None:
-            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp())
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) & 0xFF
-        return buf
+        """The frame of ``msg`` (takes a sequence number, signed with the client's key)."""
+        return self.link.pack(msg)
 
     def send(self, msg) -> bytes:
         buf = self.pack(msg)
@@ -123,15 +121,12 @@ class MavClient:
     # -- receiving ----------------------------------------------------------------------
 
     def decode(self, data: bytes) -> list:
+        """The messages of a datagram that pass the link's checks."""
         out = []
-        for item in scan_frames(data):
-            if not isinstance(item, Frame):
-                self.rejected += 1
-                continue
-            try:
-                out.append(self.rx.decode(bytearray(item.data)))
-            except Exception:
-                self.rejected += 1
+        for frame in self.link.frames(data):
+            m = self.link.decode(frame)
+            if m is not None:
+                out.append(m)
         return out
 
     def recv(self, timeout: float = 1.0) -> list:
@@ -289,7 +284,7 @@ def start_airframe(*args: str, scenario: str = "hover", realtime: bool = False,
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-    cmd = [sys.executable, "-m", "sitl.vehicle.airframe", "--scenario", scenario,
+    cmd = [sys.executable, "-m", "ground.cli", "airframe", "--scenario", scenario,
            "--bind-host", "127.0.0.1", "--local-port", "0",
            "--remote-port", str(sock.getsockname()[1]), *args]
     if realtime:

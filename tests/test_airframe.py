@@ -391,8 +391,8 @@ def test_pymavlink_mavutil_gcs_style_client_on_px4_ports(tmp_path):
         pytest.skip("PX4 SITL ports of instance 7 are in use")
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + inst}")
     log = open(tmp_path / "af.log", "w")  # noqa: SIM115
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.vehicle.airframe", "--instance", str(inst),
-                             "--euler-deg", "10,-20,30", "--position", "1,2,3"],
+    proc = subprocess.Popen([sys.executable, "-m", "ground.cli", "airframe", "--instance",
+                             str(inst), "--euler-deg", "10,-20,30", "--position", "1,2,3"],
                             stdout=subprocess.PIPE, stderr=log, text=True, cwd=REPO)
     try:
         line = proc.stdout.readline()
@@ -439,7 +439,7 @@ def test_ground_host_name_resolved_or_looked_up_in_the_background(airframe_facto
 
 def test_cli_port_scheme_and_arguments():
     from ground.cli import build_parser
-    from sitl.vehicle.airframe import config_from_args
+    from ground.ops.vehicle import airframe_config_from_args as config_from_args
 
     for inst, local, remote in ((3, 14583, 14543), (12, 25012, 20012)):
         args = build_parser().parse_args(["airframe", "--instance", str(inst), "--aircraft", "1"])
@@ -456,7 +456,7 @@ def test_cli_port_scheme_and_arguments():
 @pytest.mark.skipif(not hasattr(os, "sched_getscheduler"), reason="no sched_getscheduler")
 def test_scheduling_policy_batch_in_lockstep_normal_in_real_time(airframe_factory):
     """A lockstep airframe must not preempt the ground between its command sends."""
-    from sitl.vehicle.airframe import set_scheduling
+    from sitl.vehicle.sched import set_scheduling
 
     lock = airframe_factory()
     rt = airframe_factory("--realtime")

@@ -15,7 +15,8 @@ from protocol.mavlink import M
 from protocol.params import PARAMS, RX_DROP_COUNTERS
 from protocol.signing import signing_timestamp
 from sitl.pytest_plugin import MavClient, payload, step_messages
-from sitl.vehicle.airframe import Airframe, AirframeConfig
+from sitl.vehicle.config import AirframeConfig
+from sitl.vehicle.vehicle import Airframe
 
 G, MASS, FMAX = 9.81, 0.5, 4.0
 HOVER_C = 0.25 * MASS * G / FMAX
@@ -106,15 +107,15 @@ def test_in_process_fuzz_never_raises_and_never_moves_the_state():
     af.open()
     try:
         link = af.links[0]
-        x0 = af.X.copy()
-        params0 = {p.name: af.param_get(p.name) for p in PARAMS if p.writable}
+        x0 = af.body.X.copy()
+        params0 = {p.name: af.params.get(p.name) for p in PARAMS if p.writable}
         junk = Junk(11)
         for i in range(20000):
             af.on_datagram(link, junk.datagram(0), ("127.0.0.1", 9))
             if i % 1000 == 0:
                 af.on_datagram(link, os.urandom(1500), ("127.0.0.1", 9))
-        assert np.array_equal(af.X, x0) and af.k == 0 and not af.armed
-        assert {p.name: af.param_get(p.name) for p in PARAMS if p.writable} == params0
+        assert np.array_equal(af.body.X, x0) and af.k == 0 and not af.armed
+        assert {p.name: af.params.get(p.name) for p in PARAMS if p.writable} == params0
         c = af.counters
         for name in ("QS_RX_GARBAGE", "QS_RX_TRUNC", "QS_RX_CRC", "QS_RX_UNKNOWN",
                      "QS_RX_TARGET", "QS_RX_RANGE", "QS_RX_STALE"):

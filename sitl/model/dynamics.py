@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from sitl.model.quaternion import quat_normalize
 from sitl.model.state import POS, QUAT, RATE, STATE_SIZE, VEL
 
 _JIT = {"cache": True}
-
 
 
 @dataclass(frozen=True)
@@ -187,8 +187,7 @@ def rk4_step(
             Xn[i] = X[i]
             Mn[i] = 0.0
             continue
-        q = Xn[i, 6:10]
-        Xn[i, 6:10] = q / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        Xn[i, QUAT] = quat_normalize(Xn[i, QUAT])
     return Xn, Mn
 
 

@@ -1,0 +1,242 @@
+"""The vehicle process: its explicit options, their configuration, and the run.
+
+Run it as ``quadswarm airframe --instance I --scenario FILE [--ground-host H] [--gcs]
+[--realtime] [--signing-key-file F] [--base-port B] [--quiet]`` (``ground.ops.vehicle``
+turns the scenario's aircraft ``I + 1`` into the base configuration; the options here
+override single values: ``--mass``, ``--inertia``, ``--fmax``, ``--position``,
+``--euler-deg``...). On start it prints one line to stdout,
+``quadswarm-airframe ready instance=.. sysid=.. local=HOST:PORT remote=HOST:PORT ...``,
+and runs until SIGINT / SIGTERM.
+
+Ports and ids (``protocol/ports.py``): PX4 SITL's numbers for instances 0-9 (local UDP
+``14580 + I`` -> ``14540 + I`` on the ground host; ``--gcs`` adds ``18570 + I`` -> ``14550``),
+``25000 + I`` -> ``20000 + I`` from instance 10, ``--base-port B``: ``B + 5000 + I`` ->
+``B + I``; system id ``I + 1``, component 1. Telemetry goes to the configured remote and to
+every peer that sent a valid (with signing: correctly signed) frame.
+
+Rotor map: rotors numbered as in (3) of the paper (1 front, 2 right, 3 back, 4 left);
+``HIL_ACTUATOR_CONTROLS.controls[i - 1]`` drives rotor ``i`` unless ``--motor-map a,b,c,d``
+names other channels.
+
+Signing: a 32-byte key as a file (``--signing-key-file F`` or ``QUADSWARM_SIGNING_KEY_FILE``;
+raw, 64 hex digits or base64) or as ``QUADSWARM_SIGNING_KEY``. The vehicle then signs what
+it sends and acts only on correctly signed, fresh frames (``protocol.signing``).
+
+Frames, units, messages, commands and parameters: ``docs/protocol.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import math
+import signal
+import sys
+from collections.abc import Callable
+
+import numpy as np
+
+from protocol import mavlink as pm
+from protocol import ports
+from protocol.signing import (
+    SIGNING_KEY_ENV,
+    SIGNING_KEY_FILE_ENV,
+    SigningKeyError,
+    load_signing_key,
+)
+from sitl.model.quaternion import quat_from_euler
+from sitl.model.state import POS, QUAT
+from sitl.vehicle.config import STATUS_REPORT_S, AirframeConfig, check_config, default
+from sitl.vehicle.loop import EventLoop, Shutdown
+from sitl.vehicle.sched import SCHED_CHOICES, set_scheduling
+from sitl.vehicle.vehicle import Airframe
+
+log = logging.getLogger("quadswarm.airframe")
+
+
+def _floats(n: int) -> Callable[[str], list[float]]:
+    def parse(text: str) -> list[float]:
+        vals = [float(v) for v in text.split(",")]
+        if len(vals) != n or not all(math.isfinite(v) for v in vals):
+            raise argparse.ArgumentTypeError(f"expected {n} comma-separated finite numbers")
+        return vals
+    return parse
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The vehicle's options (no scenario: see ``ground.ops.vehicle``)."""
+    p.add_argument("--instance", type=int, default=0, help="instance I: sysid I+1, PX4 ports")
+    p.add_argument("--sysid", type=int, default=None, help="MAVLink system id (default I+1)")
+    p.add_argument("--ground-host", default=ports.DEFAULT_GROUND_HOST,
+                   help="host of the ground agent (telemetry target)")
+    p.add_argument("--bind-host", default=ports.DEFAULT_BIND_HOST)
+    p.add_argument("--local-port", type=int, default=None, help="0: any free port")
+    p.add_argument("--remote-port", type=int, default=None, help="0: no default remote")
+    p.add_argument("--base-port", type=int, default=None,
+                   help=f"remote B+I, local B+{ports.BASE_LOCAL_OFFSET}+I for every instance")
+    p.add_argument("--gcs", action="store_true", help="also a GCS link 18570+I -> 14550")
+    p.add_argument("--gcs-host", default=ports.DEFAULT_GROUND_HOST)
+    p.add_argument("--gcs-local-port", type=int, default=None)
+    p.add_argument("--gcs-remote-port", type=int, default=None)
+    p.add_argument("--realtime", action="store_true", help="wall-clock pacing (no lockstep)")
+    p.add_argument("--signing-key-file", default=None,
+                   help="32-byte signing key (raw, hex or base64); also "
+                        f"${SIGNING_KEY_FILE_ENV} or ${SIGNING_KEY_ENV}")
+    p.add_argument("--home", type=_floats(3), default=None, metavar="LAT,LON,ALT")
+    p.add_argument("--motor-map", default=None, metavar="A,B,C,D",
+                   help="control channel of paper rotors 1..4 (default 0,1,2,3)")
+    p.add_argument("--fs-timeout", type=float, default=default("QS_FS_TIMEOUT"), metavar="S")
+    p.add_argument("--fs-action", choices=["cut", "hover"],
+                   default="hover" if default("QS_FS_ACTION") == 1 else "cut")
+    p.add_argument("--resend-ms", type=float, default=default("QS_RESEND_MS"))
+    p.add_argument("--imu-noise", type=_floats(2), default=None, metavar="ACC_STD,GYRO_STD")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--spin-us", type=float, default=0.0,
+                   help="lockstep: busy-poll (yielding the CPU) this long for the next command "
+                        "after each step (faster lockstep, CPU kept busy; 0: always block)")
+    p.add_argument("--sched", choices=SCHED_CHOICES, default="auto",
+                   help="CPU scheduling policy (Linux): auto = batch in lockstep, normal in "
+                        "real time (see sitl.vehicle.sched)")
+    p.add_argument("--report-s", type=float, default=STATUS_REPORT_S,
+                   help="period of the dropped-input STATUSTEXT")
+    g = p.add_argument_group("explicit parameters (override the scenario's)")
+    g.add_argument("--mass", type=float)
+    g.add_argument("--inertia", type=_floats(3), metavar="IXX,IYY,IZZ")
+    g.add_argument("--arm-length", type=float)
+    g.add_argument("--yaw-coefficient", type=float)
+    g.add_argument("--fmax", type=float)
+    g.add_argument("--fmin", type=float)
+    g.add_argument("--reversible", type=int, choices=[0, 1], default=None)
+    g.add_argument("--motor-tau", type=float)
+    g.add_argument("--position", type=_floats(3), metavar="X,Y,Z", help="paper frame, m")
+    g.add_argument("--euler-deg", type=_floats(3), metavar="ROLL,PITCH,YAW", help="paper (5)")
+    g.add_argument("--physics-rate", type=float)
+    g.add_argument("--control-rate", type=float)
+    g.add_argument("--gravity", type=float)
+    p.add_argument("--quiet", action="store_true", help="log errors only")
+    p.add_argument("--log-file", default=None, help="also log to this file")
+
+
+def check_spin(spin_us: float) -> None:
+    if not (math.isfinite(spin_us) and spin_us >= 0.0):
+        raise ValueError(f"--spin-us {spin_us}: need a finite number >= 0")
+
+
+def _given(value, otherwise):
+    return otherwise if value is None else value
+
+
+def config_from_args(a: argparse.Namespace, base: AirframeConfig | None = None) -> AirframeConfig:
+    """The configuration of the options ``a`` over ``base`` (physical values, initial state,
+    rates, label; default: the stand-alone vehicle's), checked (``check_config``)."""
+    check_spin(a.spin_us)
+    base = AirframeConfig() if base is None else base
+    plan = ports.PortPlan(base_port=a.base_port)
+    x0 = np.array(base.initial_state, dtype=float)
+    if a.position is not None:
+        x0[POS] = a.position
+    if a.euler_deg is not None:
+        r = np.radians(a.euler_deg)
+        x0[QUAT] = quat_from_euler(r[0], r[1], r[2])
+    noise = a.imu_noise or (0.0, 0.0)
+    i = a.instance
+    cfg = dataclasses.replace(
+        base,
+        instance=i,
+        sysid=_given(a.sysid, ports.system_id(i)),
+        bind_host=a.bind_host,
+        local_port=_given(a.local_port, plan.offboard_local(i)),
+        remote_host=a.ground_host,
+        remote_port=_given(a.remote_port, plan.offboard_remote(i)),
+        gcs=a.gcs, gcs_remote_host=a.gcs_host,
+        gcs_local_port=_given(a.gcs_local_port, plan.gcs_local(i)),
+        gcs_remote_port=_given(a.gcs_remote_port, plan.gcs_remote(i)),
+        lockstep=not a.realtime,
+        mass_kg=_given(a.mass, base.mass_kg),
+        inertia_kg_m2=(np.diag(a.inertia) if a.inertia is not None
+                       else np.array(base.inertia_kg_m2, dtype=float)),
+        arm_length_m=_given(a.arm_length, base.arm_length_m),
+        yaw_coefficient_m=_given(a.yaw_coefficient, base.yaw_coefficient_m),
+        rotor_thrust_max_n=_given(a.fmax, base.rotor_thrust_max_n),
+        rotor_thrust_min_n=_given(a.fmin, base.rotor_thrust_min_n),
+        reversible=base.reversible if a.reversible is None else bool(a.reversible),
+        motor_time_constant_s=_given(a.motor_tau, base.motor_time_constant_s),
+        g_m_s2=_given(a.gravity, base.g_m_s2),
+        physics_rate_hz=_given(a.physics_rate, base.physics_rate_hz),
+        control_rate_hz=_given(a.control_rate, base.control_rate_hz),
+        initial_state=x0,
+        home=tuple(a.home) if a.home is not None else pm.DEFAULT_HOME,
+        fs_timeout_s=a.fs_timeout,
+        fs_action=1 if a.fs_action == "hover" else 0,
+        resend_ms=a.resend_ms,
+        imu_acc_std=noise[0], imu_gyro_std=noise[1], seed=a.seed,
+        motor_map=pm.parse_motor_map(a.motor_map),
+        signing_key=load_signing_key(a.signing_key_file),
+        report_s=a.report_s,
+        spin_us=a.spin_us,
+        sched=a.sched,
+    )
+    check_config(cfg)
+    return cfg
+
+
+def setup_logging(quiet: bool, log_file: str | None) -> None:
+    fmt = logging.Formatter("%(asctime)s airframe %(levelname)s %(message)s")
+    log.handlers.clear()
+    log.setLevel(logging.INFO)
+    log.propagate = False
+    h = logging.StreamHandler(sys.stderr)
+    h.setLevel(logging.ERROR if quiet else logging.INFO)
+    h.setFormatter(fmt)
+    log.addHandler(h)
+    if log_file:
+        fh = logging.FileHandler(log_file)
+        fh.setFormatter(fmt)
+        log.addHandler(fh)
+
+
+def run(cfg: AirframeConfig) -> int:
+    """Open the sockets, print the ready line, run until SIGINT/SIGTERM."""
+    af = Airframe(cfg)
+    af.open()
+    af.sched = set_scheduling(cfg.sched, cfg.lockstep)
+    loop = EventLoop(af)
+
+    def stop(signum, frame):
+        raise Shutdown()
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        print(af.ready_line(), flush=True)
+        log.info("%s (%s)", af.ready_line(), cfg.label)
+        loop.run()
+    except Shutdown:
+        pass
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        af.close()
+        log.info("%s", af.summary())
+    return 0
+
+
+def run_from_args(a: argparse.Namespace,
+                  base: Callable[[argparse.Namespace], AirframeConfig] | None = None) -> int:
+    """``quadswarm airframe``: log set-up, the configuration (``base(a)`` under the options),
+    the run; a bad option, key or base configuration exits 2 with the reason."""
+    setup_logging(a.quiet, a.log_file)
+    try:
+        check_spin(a.spin_us)
+        cfg = config_from_args(a, base(a) if base is not None else None)
+    except (ValueError, SigningKeyError, OSError) as exc:
+        print(f"quadswarm airframe: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return run(cfg)
+    except OSError as exc:
+        print(f"quadswarm airframe: {exc}", file=sys.stderr)
+        return 2
+
+
+__all__ = ["add_arguments", "config_from_args", "run", "run_from_args", "setup_logging"]

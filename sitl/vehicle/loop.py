@@ -1,0 +1,162 @@
+"""The vehicle's event loop: sockets, timers and pacing on one thread.
+
+Lockstep: nothing to pace, the loop wakes on the next command at once; with ``spin_us``
+it busy-polls (yielding the CPU) that long for the next command after each datagram, which
+skips the wake-up of a blocking wait for us and for the ground's send. Real time: physics
+steps at the wall clock's pace (``Airframe.step_realtime``), sleeping the last
+milliseconds (poll()'s milliseconds are too coarse). Wall-clock duties (:meth:`timers`):
+wall streams, idle telemetry before the start, the lockstep re-send, the failsafe, the
+dropped-input report, peer expiry and the background name lookups.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import select
+import time
+
+from protocol.link import RESOLVE_RETRY_S, MavlinkLink
+from protocol.mavlink import M
+from sitl.vehicle.vehicle import Airframe
+
+log = logging.getLogger("quadswarm.airframe")
+
+_yield = getattr(os, "sched_yield", lambda: time.sleep(0))
+RECV_SIZE = 8192
+
+
+class Shutdown(Exception):
+    """Raised by the signal handler to leave the loop."""
+
+
+class EventLoop:
+    """Runs one :class:`Airframe` until :class:`Shutdown`."""
+
+    def __init__(self, vehicle: Airframe) -> None:
+        self.v = vehicle
+        self.poller = select.poll()
+        self.by_fd: dict[int, MavlinkLink] = {}
+        for link in vehicle.links:
+            self.poller.register(link.fileno(), select.POLLIN)
+            self.by_fd[link.fileno()] = link
+        self.running = True
+        self.next_report = 0.0
+        self.next_resolve = 0.0
+        self.reported_bad = 0
+
+    def timers(self, now: float) -> float:
+        """Run the wall-clock duties; return the next monotonic deadline."""
+        v = self.v
+        v.streams.wall_tick(v, now)
+        nxt = now + 0.25
+        if not v.started:
+            v.streams.idle_tick(v, now, v.resend_s)
+            nxt = min(nxt, now + v.resend_s)
+        elif v.lockstep:
+            due = v.last_emit_wall + v.resend_s
+            if now >= due:
+                v.count("QS_TX_RESEND")
+                v.last_emit_wall = now
+                v.streams.resend_step(v)
+                due = now + v.resend_s
+            nxt = min(nxt, due)
+        else:
+            if v.failsafe.due(v, now):
+                v.failsafe.enter(v, now)
+            fs = v.failsafe.deadline(v)
+            if fs is not None:
+                nxt = min(nxt, fs)
+        if now >= self.next_report:
+            self.next_report = now + v.cfg.report_s
+            self._report()
+            for link in v.links:
+                link.expire_peers(now)
+        if now >= self.next_resolve:
+            self.next_resolve = now + RESOLVE_RETRY_S
+            for link in v.links:
+                link.install_resolved()
+        nxt = min(nxt, self.next_report)
+        if any(link.unresolved for link in v.links):
+            nxt = min(nxt, self.next_resolve)
+        return min(nxt, v.streams.next_wall_due(now))
+
+    def _report(self) -> None:
+        """A STATUSTEXT and a log line while the dropped-input count grows."""
+        v = self.v
+        bad = v.counters["QS_RX_BAD"]
+        if bad != self.reported_bad:
+            text = f"rx dropped {bad} (+{bad - self.reported_bad}), see QS_RX_*"
+            v.statustext(M.MAV_SEVERITY_WARNING, text)
+            log.warning("%s: %s", text, {k: n for k, n in v.counters.items() if n})
+            self.reported_bad = bad
+
+    def read(self, link: MavlinkLink) -> bool:
+        """Handle one datagram of ``link`` if there is one."""
+        try:  # the socket directly, not MavlinkLink.recv: this is the spin loop's poll
+            data, addr = link.sock.recvfrom(RECV_SIZE)
+        except OSError:  # BlockingIOError: nothing there; ICMP errors are not counted
+            return False
+        try:
+            self.v.on_datagram(link, data, addr)
+        except Shutdown:
+            raise
+        except Exception:  # a bug must not take the vehicle down: log, count, go on
+            log.exception("error handling a datagram from %s", addr)
+            self.v.counters["QS_RX_BAD"] += 1
+        return True
+
+    def drain(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for datagrams and handle what came (then spin)."""
+        ms = max(0, int(math.ceil(timeout_s * 1000.0)))
+        got = False
+        for fd, _ in self.poller.poll(ms):
+            link = self.by_fd[fd]
+            for _ in range(64):
+                if not self.read(link):
+                    break
+                got = True
+        v = self.v
+        if got and v.spin_s > 0.0 and v.lockstep:
+            # polling for the next command skips the wake-up of a blocking wait, for us and
+            # for the ground's send (tens of us each on a VM); yielding between polls hands
+            # the CPU to any process that has work (costs CPU while spinning)
+            link = v.links[0]
+            end = time.perf_counter() + v.spin_s
+            while time.perf_counter() < end:
+                if self.read(link):
+                    end = time.perf_counter() + v.spin_s
+                else:
+                    _yield()
+
+    def run(self) -> None:
+        v = self.v
+        self.next_report = time.monotonic() + v.cfg.report_s
+        deadline = 0.0
+        while self.running:
+            now = time.monotonic()
+            if v.started and not v.lockstep:
+                v.step_realtime(now)
+            if v.lockstep and v.started:
+                deadline = min(deadline, v.last_emit_wall + v.resend_s)
+            if now >= deadline or not v.lockstep:
+                deadline = self.timers(now)
+            nxt = deadline
+            if v.started and not v.lockstep:
+                nxt = min(nxt, v.rt_next)
+            wait = nxt - time.monotonic()
+            if v.lockstep:
+                # nothing to pace: wake on the next command at once (a blind sleep before a
+                # wall-clock duty would hold the whole swarm's step up)
+                self.drain(max(0.0, wait))
+            elif wait > 0.002:
+                self.drain(wait - 0.0015)
+            elif wait > 0:
+                time.sleep(wait)  # real-time pacing: poll()'s milliseconds are too coarse
+                self.drain(0)
+            else:
+                self.drain(0)
+
+
+__all__ = ["EventLoop", "Shutdown", "RECV_SIZE"]

@@ -1,0 +1,119 @@
+"""The vehicle's physics: the compiled step :func:`advance` and the :class:`Body` it moves.
+
+One aircraft as a one-row swarm of ``sitl.model.dynamics.rk4_step`` (rotor thrusts held
+over each physics step), with the physical parameters packed into the few arrays the
+kernel takes. Pure math: no I/O.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from sitl.model.dynamics import hover_thrust_n, rk4_step
+from sitl.model.state import QUAT, RATE, VEL, Z
+from sitl.vehicle.config import AirframeConfig
+
+
+@njit(cache=True)
+def advance(X, motor, cmd, P, frozen, nsub):
+    """``nsub`` RK4 steps of ``sitl.model.dynamics.rk4_step`` in place; True on ground contact.
+
+    ``P`` packs the parameters (few arguments: numba's call overhead grows with them):
+    ``[dt, g, mass, L, E, tau, J (9), Jinv (9)]``.
+    """
+    dt, g = P[0], P[1]
+    mass, L, E, tau = P[2:3], P[3:4], P[4:5], P[5:6]
+    J = P[6:15].reshape((1, 3, 3))
+    Jinv = P[15:24].reshape((1, 3, 3))
+    for _ in range(nsub):
+        Xn, Mn = rk4_step(X, motor, cmd, dt, mass, J, Jinv, L, E, tau, g, frozen)
+        X[:, :] = Xn
+        motor[:, :] = Mn
+        if not frozen[0] and X[0, Z] <= 0.0:
+            frozen[0] = True
+            return True
+    return False
+
+
+class Body:
+    """State (``X``, sitl.model.state layout), rotor thrusts and physical parameters of one
+    aircraft, as ``(1, ...)`` arrays for :func:`advance`. After changing a parameter call
+    :meth:`pack`."""
+
+    def __init__(self, cfg: AirframeConfig, dt_s: float) -> None:
+        self.X = np.array([np.asarray(cfg.initial_state, dtype=float)])
+        self.motor = np.zeros((1, 4))  # thrusts produced, N (lag: follows cmd)
+        self.cmd = np.zeros((1, 4))  # thrusts commanded, N
+        self.frozen = np.zeros(1, dtype=np.bool_)  # resting on the ground after contact
+        self.mass = np.array([cfg.mass_kg])
+        self.J = np.array([np.asarray(cfg.inertia_kg_m2, dtype=float)])
+        self.Jinv = np.linalg.inv(self.J)
+        self.L = np.array([cfg.arm_length_m])
+        self.E = np.array([cfg.yaw_coefficient_m])
+        self.tau = np.array([cfg.motor_time_constant_s])
+        self.fmax = float(cfg.rotor_thrust_max_n)
+        self.fmin = float(cfg.rotor_thrust_min_n)
+        self.reversible = bool(cfg.reversible)
+        self.g = float(cfg.g_m_s2)
+        self.dt = dt_s
+        self.P = self.pack()
+
+    def pack(self) -> np.ndarray:
+        """The parameter vector of :func:`advance` (rebuilt when a parameter changes)."""
+        self.P = np.concatenate([[self.dt, self.g, self.mass[0], self.L[0], self.E[0],
+                                  self.tau[0]], self.J[0].ravel(), self.Jinv[0].ravel()])
+        return self.P
+
+    def compile(self) -> None:
+        """Compile (or load from numba's cache) :func:`advance` on copies of the state."""
+        advance(self.X.copy(), self.motor.copy(), self.cmd.copy(), self.pack(),
+                self.frozen.copy(), 0)
+
+    def advance(self, nsub: int) -> bool:
+        """``nsub`` physics steps; True on the step of ground contact."""
+        return advance(self.X, self.motor, self.cmd, self.P, self.frozen, nsub)
+
+    def set_inertia(self, J: np.ndarray) -> None:
+        self.J[0] = J
+        self.Jinv[0] = np.linalg.inv(J)
+
+    def command(self, thrusts_n) -> None:
+        """Command four rotor thrusts (clamped to [fmin, fmax] unless reversible)."""
+        c = self.cmd[0]
+        if self.reversible:
+            c[0], c[1], c[2], c[3] = thrusts_n
+        else:
+            lo, hi = self.fmin, self.fmax
+            f0, f1, f2, f3 = thrusts_n
+            c[0] = min(hi, max(lo, f0))
+            c[1] = min(hi, max(lo, f1))
+            c[2] = min(hi, max(lo, f2))
+            c[3] = min(hi, max(lo, f3))
+
+    def rest_on_ground(self) -> None:
+        """After ground contact: on the ground, still, rotors off."""
+        x = self.X[0]
+        x[Z] = 0.0
+        x[VEL] = 0.0
+        x[RATE] = 0.0
+        self.motor[:] = 0.0
+        self.cmd[:] = 0.0
+
+    def hover_thrust(self) -> float:
+        """Per-rotor thrust that holds the aircraft (within the rotor range)."""
+        f = hover_thrust_n(float(self.mass[0]), self.g)
+        return f if self.reversible else min(self.fmax, max(self.fmin, f))
+
+    def specific_force(self, flying: bool) -> tuple[float, float, float]:
+        """What an accelerometer reads, body FLU, m/s^2: the rotor thrust per mass while
+        ``flying``, else the support that carries g (held before start, or on the ground)."""
+        if flying:
+            m = self.motor[0]
+            return 0.0, 0.0, float(m[0] + m[1] + m[2] + m[3]) / float(self.mass[0])
+        w, x, y, z = self.X[0, QUAT].tolist()
+        g = self.g
+        return 2 * (x * z - w * y) * g, 2 * (y * z + w * x) * g, (w * w - x * x - y * y + z * z) * g
+
+
+__all__ = ["Body", "advance"]

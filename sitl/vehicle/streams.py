@@ -1,0 +1,223 @@
+"""The vehicle's telemetry: which message each link is sent, and when.
+
+Step streams (``STEP_STREAMS``: ODOMETRY every control step, the others at their
+intervals) are paced by simulation time and sent with the step telemetry; before the clock
+starts they go out on the wall clock at most every QS_RESEND_MS. Wall streams
+(``WALL_STREAMS``: HEARTBEAT, SYS_STATUS, SYSTEM_TIME) are paced by the wall clock. Each
+link has its own intervals (:class:`StreamSchedule`, set by SET_MESSAGE_INTERVAL); the GCS
+link's defaults are lower (``GCS_STEP_STREAMS``). Message contents: ``docs/protocol.md``.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from protocol import mavlink as pm
+from protocol.framing import odometry_payload
+from protocol.link import MavlinkLink
+from protocol.mavlink import M
+from sitl.vehicle.config import AirframeConfig
+
+if TYPE_CHECKING:  # the vehicle reads its state from here, the vehicle holds this
+    from sitl.vehicle.vehicle import Airframe
+
+# Streams paced by simulation time, default intervals in us (None = every control step).
+STEP_STREAMS = {
+    M.MAVLINK_MSG_ID_ODOMETRY: None,
+    M.MAVLINK_MSG_ID_ATTITUDE: 20_000,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 20_000,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20_000,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 100_000,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU: 20_000,
+    M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 20_000,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 1_000_000,
+}
+GCS_STEP_STREAMS = {**STEP_STREAMS,
+                    M.MAVLINK_MSG_ID_ODOMETRY: 20_000,
+                    M.MAVLINK_MSG_ID_HIGHRES_IMU: 100_000,
+                    M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 100_000}
+# Streams paced by the wall clock, default intervals in us.
+WALL_STREAMS = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1_000_000,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1_000_000,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1_000_000,
+}
+REQUESTABLE = set(STEP_STREAMS) | set(WALL_STREAMS) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+_ODO_ID = M.MAVLINK_MSG_ID_ODOMETRY
+_ODO_EXTRA = M.MAVLink_odometry_message.crc_extra
+
+
+class StreamSchedule:
+    """The stream intervals of one link (us; -1 off) and when each is next due (simulation
+    us for step streams, wall us for wall streams)."""
+
+    def __init__(self, step_streams: dict[int, int | None], period_us: int) -> None:
+        self.step_streams = step_streams
+        self.defaults = {k: (period_us if v is None else v) for k, v in step_streams.items()}
+        self.defaults.update(WALL_STREAMS)
+        self.interval = dict(self.defaults)
+        self.due = dict.fromkeys(self.interval, 0)
+        self.idle_due = dict.fromkeys(STEP_STREAMS, 0)  # before the start, wall us
+
+    def set_period(self, period_us: int) -> None:
+        """A new control period: streams sent every step follow it (unless set otherwise)."""
+        for sid, iv in self.step_streams.items():
+            if iv is None:
+                if self.interval.get(sid) == self.defaults.get(sid):
+                    self.interval[sid] = period_us
+                self.defaults[sid] = period_us
+
+    def set_interval(self, msgid: int, interval_us: int, t_us: int) -> None:
+        """SET_MESSAGE_INTERVAL (0: the default); a step stream is due at once."""
+        self.interval[msgid] = self.defaults[msgid] if interval_us == 0 else interval_us
+        if msgid in STEP_STREAMS:
+            self.due[msgid] = min(self.due[msgid], t_us)
+
+
+class Streams:
+    """The telemetry of the vehicle's links: builds messages from the vehicle's state and
+    sends each when its schedule says."""
+
+    def __init__(self, cfg: AirframeConfig, x0: np.ndarray) -> None:
+        self.tel = pm.Telemetry(cfg.home)
+        self.imu_std = [float(cfg.imu_acc_std), float(cfg.imu_gyro_std)]
+        self.rng = np.random.default_rng(cfg.seed)
+        self.links: list[tuple[MavlinkLink, StreamSchedule]] = []
+        self.schedule: dict[MavlinkLink, StreamSchedule] = {}
+        self.conv = self.tel.convert(x0.tolist())  # the current state in MAVLink's frames
+
+    def add_link(self, link: MavlinkLink, step_streams: dict, period_us: int) -> None:
+        s = StreamSchedule(step_streams, period_us)
+        self.links.append((link, s))
+        self.schedule[link] = s
+
+    def set_period(self, period_us: int) -> None:
+        for _, s in self.links:
+            s.set_period(period_us)
+
+    def update(self, v: Airframe) -> None:
+        """Convert the vehicle's current state (once per step, shared by all messages)."""
+        self.conv = self.tel.convert(v.body.X[0].tolist())
+
+    def build(self, v: Airframe, msgid: int):
+        """The message ``msgid`` of the current state (None if not buildable)."""
+        t, conv, tel = v.t_us, self.conv, self.tel
+        if msgid == M.MAVLINK_MSG_ID_ODOMETRY:
+            return tel.odometry(t, conv)
+        if msgid == M.MAVLINK_MSG_ID_ATTITUDE:
+            return tel.attitude(t, conv)
+        if msgid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return tel.attitude_quaternion(t, conv)
+        if msgid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return tel.local_position_ned(t, conv)
+        if msgid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return tel.global_position_int(t, conv)
+        if msgid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
+            force = v.body.specific_force(v.started and not v.crashed)
+            sa, sg = self.imu_std
+            if sa > 0.0 or sg > 0.0:
+                nz = self.rng.standard_normal(6).tolist()
+                return tel.highres_imu(t, conv, force, [sa * x for x in nz[:3]],
+                                       [sg * x for x in nz[3:]])
+            return tel.highres_imu(t, conv, force)
+        if msgid == M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
+            return tel.actuator_output_status(t, v.body.motor[0].tolist())
+        if msgid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return tel.home_position(t)
+        if msgid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return pm.heartbeat(v.armed, v.system_status)
+        if msgid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            c = v.counters
+            return pm.sys_status(c["QS_RX_OK"], c["QS_RX_BAD"], c["QS_TX_RESEND"], 0)
+        if msgid == M.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return pm.system_time(t)
+        if msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return pm.autopilot_version(v.sysid)
+        return None
+
+    def emit_step(self, v: Airframe) -> None:
+        """Telemetry of the current step: every step stream due at ``t_us``."""
+        self.update(v)
+        t = v.t_us
+        built = {}
+        odo = None
+        for link, s in self.links:
+            interval, due = s.interval, s.due
+            for sid in STEP_STREAMS:
+                iv = interval[sid]
+                if iv < 0 or t < due[sid]:
+                    continue
+                nxt = due[sid] + max(iv, 1)
+                due[sid] = nxt if nxt > t else t + max(iv, 1)
+                if sid == _ODO_ID:
+                    if odo is None:
+                        odo = odometry_payload(t, self.conv)  # the per-step fast path
+                    link.send_payload(_ODO_ID, _ODO_EXTRA, odo)
+                    continue
+                msg = built.get(sid)
+                if msg is None:
+                    msg = built[sid] = self.build(v, sid)
+                link.send(msg)
+
+    def start(self, t_us: int) -> None:
+        """The clock starts: every step stream is due now."""
+        for _, s in self.links:
+            for sid in STEP_STREAMS:
+                s.due[sid] = t_us
+
+    def idle_tick(self, v: Airframe, now: float, resend_s: float) -> None:
+        """Before the clock starts: the initial state's streams on the wall clock."""
+        self.update(v)
+        now_us = int(now * 1e6)
+        built = {}
+        for link, s in self.links:
+            for sid in STEP_STREAMS:
+                iv = s.interval[sid]
+                if iv < 0:
+                    continue
+                iv = max(iv, int(resend_s * 1e6))
+                if now_us < s.idle_due[sid]:
+                    continue
+                s.idle_due[sid] = now_us + iv
+                msg = built.get(sid)
+                if msg is None:
+                    msg = built[sid] = self.build(v, sid)
+                link.send(msg)
+
+    def wall_tick(self, v: Airframe, now: float) -> None:
+        """The wall streams that are due."""
+        now_us = int(now * 1e6)
+        for link, s in self.links:
+            for sid in WALL_STREAMS:
+                iv = s.interval[sid]
+                if iv < 0 or now_us < s.due[sid]:
+                    continue
+                s.due[sid] = now_us + iv
+                link.send(self.build(v, sid))
+
+    def next_wall_due(self, now: float) -> float:
+        """The monotonic time the next wall stream is due (inf: none on)."""
+        now_us = int(now * 1e6)
+        nxt = float("inf")
+        for _, s in self.links:
+            for sid in WALL_STREAMS:
+                if s.interval[sid] >= 0:
+                    nxt = min(nxt, now + max(0, s.due[sid] - now_us) / 1e6)
+        return nxt
+
+    def resend_step(self, v: Airframe) -> None:
+        """Lockstep, no command came: the step's ODOMETRY again."""
+        for link, s in self.links:
+            if s.interval[_ODO_ID] >= 0:
+                link.send(self.tel.odometry(v.t_us, self.conv))
+
+    def send_all(self, msg) -> None:
+        """One message on every link (status text, heartbeat on a status change)."""
+        for link, _ in self.links:
+            link.send(msg)
+
+
+__all__ = ["STEP_STREAMS", "GCS_STEP_STREAMS", "WALL_STREAMS", "REQUESTABLE",
+           "StreamSchedule", "Streams"]

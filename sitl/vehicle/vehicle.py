@@ -1,0 +1,269 @@
+"""The vehicle's state machine: one simulated quadrotor behind MAVLink 2 links on UDP.
+
+:class:`Airframe` composes the physics (``physics.Body``), the telemetry streams
+(``streams``), the parameter server (``params``), the command handlers (``commands``) and
+the failsafe (``failsafe``) around its clock and arm state; ``loop`` runs it.
+
+Clock: in lockstep (default) step k's telemetry is sent and the clock advances by one
+control period (physics at QS_PHYS_RATE with the thrusts held) only when the
+HIL_ACTUATOR_CONTROLS for step k's ``time_usec`` arrives; commands for other steps are
+dropped (QS_RX_STALE); while none comes, step k's ODOMETRY is re-sent every QS_RESEND_MS
+(QS_TX_RESEND). The same configuration and commands give identical telemetry payloads. In
+real time physics is paced by the wall clock, commands are applied as they arrive and held
+(``failsafe`` on command loss). Either way the clock does not start before the first arm or
+actuator command. Thrust is applied only while the vehicle is armed *and* the command
+carries the armed flag. After ground contact (z <= 0) the vehicle stays down, disarmed,
+CRITICAL, and keeps reporting. Bad input is dropped and counted (QS_RX_*). The protocol
+in full: ``docs/protocol.md``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from protocol import mavlink as pm
+from protocol.framing import Frame, fast_hil_actuator_controls
+from protocol.link import RESOLVE_RETRY_S, MavlinkLink, udp_socket
+from protocol.mavlink import M
+from protocol.params import COUNTER_NAMES, RX_DROP_COUNTERS
+from protocol.signing import StreamVerifier
+from sitl.vehicle import commands
+from sitl.vehicle.config import AirframeConfig, Timing, control_timing
+from sitl.vehicle.failsafe import Failsafe
+from sitl.vehicle.params import ParamServer
+from sitl.vehicle.physics import Body
+from sitl.vehicle.streams import GCS_STEP_STREAMS, STEP_STREAMS, Streams
+
+log = logging.getLogger("quadswarm.airframe")
+
+_HIL_ID = M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+_HIL = M.MAVLink_hil_actuator_controls_message
+assert _HIL.ordered_fieldnames == ["time_usec", "flags", "controls", "mode"]
+_HIL_UNPACK = _HIL.unpacker
+_HIL_SIZE = _HIL_UNPACK.size
+#: the link's refusal reasons -> the vehicle's counters (socket errors are not counted)
+_REFUSED = {"garbage": "QS_RX_GARBAGE", "truncated": "QS_RX_TRUNC", "crc": "QS_RX_CRC",
+            "unknown": "QS_RX_UNKNOWN", "flags": "QS_RX_GARBAGE", "decode": "QS_RX_CRC",
+            "unsigned": "QS_RX_UNSIGNED", "badsig": "QS_RX_BADSIG", "replay": "QS_RX_REPLAY"}
+RESOLVE_FIRST_WAIT_S = 0.5
+
+
+class Airframe:
+    """One vehicle (module docstring); single-threaded."""
+
+    def __init__(self, cfg: AirframeConfig) -> None:
+        self.cfg = cfg
+        self.sysid, self.compid = cfg.sysid, cfg.compid
+        self.lockstep = cfg.lockstep
+        self.key = cfg.signing_key
+        self.sched = "normal"  # the CPU scheduling policy in force (sitl.vehicle.sched)
+        self.timing: Timing = control_timing(cfg.control_rate_hz, cfg.physics_rate_hz)
+        self.nsub, self.period_us = self.timing.nsub, self.timing.period_us
+        self.body = Body(cfg, self.timing.dt_s)
+        self.streams = Streams(cfg, self.body.X[0])
+        self.params = ParamServer(self)
+        self.failsafe = Failsafe(cfg.fs_timeout_s, cfg.fs_action)
+        self.motor_map = tuple(cfg.motor_map)
+        self.resend_s = cfg.resend_ms / 1000.0
+        self.spin_s = cfg.spin_us / 1e6
+        self.links: list[MavlinkLink] = []
+        self.verifier = StreamVerifier(self.key) if self.key is not None else None
+        self.counters = dict.fromkeys(COUNTER_NAMES, 0)
+        self.k = 0  # control step
+        self.t_us = 0  # simulation time of step k
+        self.sub_step = 0  # real time: physics steps into the control period
+        self.started = False
+        self.armed = False
+        self.crashed = False
+        self.last_cmd_time_usec = -1
+        self.rt_next = float("inf")  # real time: monotonic time of the next physics step
+        self.last_cmd_wall = self.last_emit_wall = time.monotonic()
+
+    # -- set-up ---------------------------------------------------------------------------
+    def set_rates(self, control_rate_hz: float, physics_rate_hz: float) -> None:
+        """New rates (ValueError if the rate rule refuses them)."""
+        t = control_timing(control_rate_hz, physics_rate_hz)
+        self.timing = t
+        self.nsub, self.period_us = t.nsub, t.period_us
+        self.body.dt = t.dt_s
+        self.streams.set_period(t.period_us)
+
+    def open(self) -> None:
+        """Bind the links and compile the physics (before the ready line)."""
+        cfg = self.cfg
+        self._open_link("offboard", cfg.local_port,
+                        (cfg.remote_host, cfg.remote_port) if cfg.remote_port else None,
+                        STEP_STREAMS, 0)
+        if cfg.gcs:
+            self._open_link("gcs", cfg.gcs_local_port,
+                            (cfg.gcs_remote_host, cfg.gcs_remote_port), GCS_STEP_STREAMS, 1)
+        self.body.compile()
+
+    def _open_link(self, name: str, port: int, peer: tuple[str, int] | None,
+                   step_streams: dict, link_id: int) -> None:
+        link = MavlinkLink(udp_socket(self.cfg.bind_host, port), self.sysid, self.compid,
+                           key=self.key, link_id=link_id, name=name, verifier=self.verifier,
+                           on_refused=self._refused)
+        self.links.append(link)
+        self.streams.add_link(link, step_streams, self.period_us)
+        if peer is not None:
+            link.resolve_in_background(peer[0], int(peer[1]), RESOLVE_FIRST_WAIT_S)
+            if link.unresolved:
+                log.warning("%s link: %s does not resolve yet; looking it up every %g s, "
+                            "answering any peer that writes meanwhile", name, peer[0],
+                            RESOLVE_RETRY_S)
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    def ready_line(self) -> str:
+        parts = [f"quadswarm-airframe ready instance={self.cfg.instance}",
+                 f"sysid={self.sysid}", f"compid={self.compid}"]
+        for link in self.links:
+            h, p = link.sock.getsockname()
+            peer = f"{link.default_peer[0]}:{link.default_peer[1]}" if link.default_peer else "-"
+            key = "local" if link.name == "offboard" else "gcs_local"
+            rkey = "remote" if link.name == "offboard" else "gcs_remote"
+            parts += [f"{key}={h}:{p}", f"{rkey}={peer}"]
+        parts += [f"lockstep={int(self.lockstep)}", f"signing={int(self.key is not None)}",
+                  f"sched={self.sched}", f"spin_us={self.spin_s * 1e6:g}"]
+        return " ".join(parts)
+
+    # -- status ---------------------------------------------------------------------------
+    @property
+    def system_status(self) -> int:
+        if self.crashed or self.failsafe.active:
+            return M.MAV_STATE_CRITICAL
+        return M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
+
+    def count(self, name: str, n: int = 1) -> None:
+        self.counters[name] += n
+        if name in RX_DROP_COUNTERS:
+            self.counters["QS_RX_BAD"] += n
+
+    def _refused(self, why: str) -> None:
+        name = _REFUSED.get(why)
+        if name is not None:
+            self.count(name)
+
+    def statustext(self, severity: int, text: str) -> None:
+        self.streams.send_all(pm.statustext(severity, text))
+
+    def summary(self) -> str:
+        c = {k: n for k, n in self.counters.items() if n}
+        return (f"airframe sysid={self.sysid} stopped at t={self.t_us / 1e6:.3f} s, step {self.k}, "
+                f"crashed={self.crashed}, counters {c}")
+
+    # -- clock and physics ----------------------------------------------------------------
+    def start_clock(self) -> None:
+        if self.started:
+            return
+        self.started = True
+        now = time.monotonic()
+        self.rt_next = now + self.body.dt
+        self.last_cmd_wall = now
+        self.last_emit_wall = now
+        self.streams.start(self.t_us)
+        log.info("clock started at t=%.3f s (%s)", self.t_us / 1e6,
+                 "lockstep" if self.lockstep else "real time")
+
+    def physics(self, nsub: int) -> None:
+        if self.crashed:
+            self.body.cmd[0, :] = 0.0
+        if self.body.advance(nsub):
+            self._crash()
+
+    def _crash(self) -> None:
+        self.crashed = True
+        self.armed = False
+        self.failsafe.active = False
+        self.body.rest_on_ground()
+        text = f"crash: ground contact at t={self.t_us / 1e6:.3f} s"
+        log.error(text)
+        self.statustext(M.MAV_SEVERITY_CRITICAL, text)
+
+    def step_lockstep(self) -> None:
+        self.physics(self.nsub)
+        self.k += 1
+        self.t_us = self.k * self.period_us
+        self.streams.emit_step(self)
+        self.last_emit_wall = time.monotonic()
+
+    def step_realtime(self, now: float) -> None:
+        """The physics steps the wall clock has reached (at most 10 control periods)."""
+        dt = self.body.dt
+        n = 0
+        while now >= self.rt_next and n < 10 * self.nsub:
+            self.physics(1)
+            self.rt_next += dt
+            self.sub_step += 1
+            n += 1
+            if self.sub_step >= self.nsub:
+                self.sub_step = 0
+                self.k += 1
+                self.t_us = self.k * self.period_us
+                self.streams.emit_step(self)
+        if now - self.rt_next > 0.1:  # fell far behind (machine stalled): resync
+            self.rt_next = now + dt
+
+    # -- input ----------------------------------------------------------------------------
+    def on_datagram(self, link: MavlinkLink, data: bytes, addr: tuple[str, int]) -> None:
+        if self.key is None:
+            t = fast_hil_actuator_controls(data)  # the per-step command, quickly
+            if t is not None:
+                link.add_peer(addr, time.monotonic())
+                if self.on_actuators(t):
+                    self.count("QS_RX_OK")
+                return
+        for frame in link.frames(data):
+            link.add_peer(addr, time.monotonic())
+            if frame.msgid == _HIL_ID:
+                ok = self.on_actuators(_hil_fields(frame))
+            else:
+                msg = link.decode(frame)
+                if msg is None:
+                    continue
+                ok = commands.on_message(self, link, msg, frame.sysid, frame.compid)
+            if ok:
+                self.count("QS_RX_OK")
+
+    def on_actuators(self, t: tuple) -> bool:
+        """HIL_ACTUATOR_CONTROLS fields (wire order); False when dropped (and counted)."""
+        time_usec, mode = t[0], t[18]  # t[1] = flags: bit 0 lockstep (informative)
+        body = self.body
+        thrusts = pm.decode_controls(t[2:18], body.fmax, body.reversible, self.motor_map)
+        if thrusts is None:
+            self.count("QS_RX_RANGE")
+            return False
+        if self.lockstep:
+            if time_usec != self.t_us:
+                self.count("QS_RX_STALE")
+                return False
+        elif time_usec < self.last_cmd_time_usec:
+            self.count("QS_RX_STALE")
+            return False
+        self.last_cmd_time_usec = time_usec
+        if self.armed and (mode & pm.MODE_ARMED) and not self.crashed:
+            body.command(thrusts)
+        else:
+            body.cmd[0, :] = 0.0
+        self.start_clock()
+        if self.lockstep:
+            self.step_lockstep()
+        else:
+            self.last_cmd_wall = time.monotonic()
+            self.failsafe.clear(self)
+        return True
+
+
+def _hil_fields(frame: Frame) -> tuple:
+    """The fields of a checked HIL_ACTUATOR_CONTROLS frame (MAVLink 2 truncates zeros)."""
+    payload = frame.payload
+    if len(payload) < _HIL_SIZE:
+        payload = payload + bytes(_HIL_SIZE - len(payload))
+    return _HIL_UNPACK.unpack(payload[:_HIL_SIZE])
+
+
+__all__ = ["Airframe", "RESOLVE_FIRST_WAIT_S"]
