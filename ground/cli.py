@@ -17,6 +17,8 @@
 Environment: for the airframe, ground, run, router and health commands every option
 --foo-bar takes its default from $QUADSWARM_FOO_BAR when that is set and not empty
 (switches: 1/true/yes/on or 0/false/no/off; lists: comma-separated); the command line wins.
+The one exception (:data:`ENV_NAMES`): ``quadswarm ground --bind`` reads
+$QUADSWARM_GROUND_BIND. This parser is the only place that reads these variables.
 """
 
 from __future__ import annotations
@@ -33,11 +35,18 @@ _TRUE = {"1", "true", "yes", "on"}
 _FALSE = {"0", "false", "no", "off"}
 
 
-def env_var(action: argparse.Action) -> str | None:
-    """The environment variable of an option: ``--foo-bar`` -> ``QUADSWARM_FOO_BAR``."""
+#: documented variable names that differ from the rule, per subcommand: option -> variable
+ENV_NAMES: dict[str, dict[str, str]] = {"ground": {"--bind": "QUADSWARM_GROUND_BIND"}}
+
+
+def env_var(action: argparse.Action, names: dict[str, str] | None = None) -> str | None:
+    """The environment variable of an option: ``--foo-bar`` -> ``QUADSWARM_FOO_BAR``, unless
+    ``names`` (an :data:`ENV_NAMES` entry) names another."""
     longs = [o for o in action.option_strings if o.startswith("--")]
     if not longs or isinstance(action, argparse._HelpAction | argparse._VersionAction):
         return None
+    if names and longs[0] in names:
+        return names[longs[0]]
     return ENV_PREFIX + longs[0][2:].upper().replace("-", "_")
 
 
@@ -54,6 +63,7 @@ class QuadswarmParser(argparse.ArgumentParser):
     (``env_defaults = True``; read at parse time, only for the subcommand being run)."""
 
     env_defaults = False
+    env_names: dict[str, str] = {}  # this subcommand's ENV_NAMES entry
 
     def parse_known_args(self, args=None, namespace=None):
         if not self.env_defaults:
@@ -62,7 +72,7 @@ class QuadswarmParser(argparse.ArgumentParser):
         pending: list[tuple[argparse.Action, _FromEnv]] = []
         required: list[argparse.Action] = []
         for a in self._actions:
-            name = env_var(a)
+            name = env_var(a, self.env_names)
             raw = os.environ.get(name, "") if name else ""
             if not raw.strip():  # unset or empty (compose's ${NAME:-}) = not given
                 continue
@@ -291,11 +301,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("what", choices=["sim", "airframe", "run"])
     p.add_argument("--quick", action="store_true", help="short horizons (smoke test)")
     p.add_argument("--json", type=Path, default=None, help="also write the report as JSON")
-    from sitl.vehicle.airframe import add_arguments as _airframe_arguments
+    from ground.ops.vehicle import add_airframe_arguments
 
     p = sub.add_parser("airframe", help="one simulated quadrotor as a MAVLink 2 vehicle on UDP")
-    _airframe_arguments(p)
-    from ground.service.service import add_ground_arguments
+    add_airframe_arguments(p)
+    from ground.service.args import add_ground_arguments
 
     p = sub.add_parser("ground", help="the ground coordination service (agents over Zenoh)")
     add_ground_arguments(p)
@@ -328,6 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_compose_arguments(p)
     for name in ENV_COMMANDS:
         sub.choices[name].env_defaults = True
+        sub.choices[name].env_names = ENV_NAMES.get(name, {})
     return parser
 
 
@@ -336,13 +347,13 @@ ENV_COMMANDS = ("airframe", "ground", "run", "router", "health")
 
 
 def _cmd_airframe(args: argparse.Namespace) -> int:
-    from sitl.vehicle.airframe import run_from_args
+    from ground.ops.vehicle import main_airframe
 
-    return run_from_args(args)
+    return main_airframe(args)
 
 
 def _cmd_ground(args: argparse.Namespace) -> int:
-    from ground.service.service import main_ground
+    from ground.service.args import main_ground
 
     return main_ground(args)
 

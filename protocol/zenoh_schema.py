@@ -19,7 +19,7 @@ body frame (x forward, y left, z up):
 | 0 | 4 bytes | magic ``b"QSWS"`` |
 | 4 | uint16 | version (1) |
 | 6 | uint8 | order: highest valid derivative of position (1: velocity, 2: + acc., 3: + jerk) |
-| 7 | uint8 | flags (bit 0: armed, bit 1: failsafe, bit 2: crashed) |
+| 7 | uint8 | flags (bit 0: armed, bit 1: failsafe, bit 2: crashed; ``FLAG_*``) |
 | 8 | uint32 | aircraft id (MAVLink system id) |
 | 12 | uint64 | sequence: the control step the sample belongs to |
 | 20 | float64 | time, s (simulation time of that step) |
@@ -53,9 +53,18 @@ STATE_DTYPE = np.dtype([("magic", "S4"), ("version", "<u2"), ("order", "u1"), ("
                         ("data", "<f8", (19,))])
 assert STATE_DTYPE.itemsize == PAYLOAD_SIZE
 
-FLAG_ARMED = 1
-FLAG_FAILSAFE = 2
-FLAG_CRASHED = 4
+#: the 19 floats of a payload (``StateSample.data``, :func:`decode_fields`' floats), by field
+PAYLOAD_FLOATS = 19
+PAYLOAD_POS = slice(0, 3)
+PAYLOAD_VEL = slice(3, 6)
+PAYLOAD_ACC = slice(6, 9)
+PAYLOAD_JERK = slice(9, 12)
+PAYLOAD_QUAT = slice(12, 16)
+PAYLOAD_RATE = slice(16, 19)
+
+FLAG_ARMED = 1  # the agent armed its airframe
+FLAG_FAILSAFE = 2  # the airframe reports failsafe (no valid command for its timeout)
+FLAG_CRASHED = 4  # the airframe reported ground contact
 
 ROOT = "quadswarm"
 
@@ -99,8 +108,8 @@ _NAN3 = (math.nan, math.nan, math.nan)
 def encode_state(aircraft_id: int, sequence: int, time_s: float, order: int, flags: int,
                  x, acceleration=None, jerk=None) -> bytes:
     """The version-1 payload of a paper 13-state ``x`` (position, velocity, quaternion,
-    rates) and, for orders 2 and 3, its acceleration and jerk — without building a
-    :class:`StateSample` (the ground service's per-step path)."""
+    rates: the ``sitl.model.state`` layout) and, for orders 2 and 3, its acceleration and
+    jerk — without building a :class:`StateSample` (the ground service's per-step path)."""
     a = acceleration if order >= 2 else _NAN3
     j = jerk if order >= 3 else _NAN3
     return _FMT.pack(MAGIC, VERSION, order, flags, aircraft_id, sequence, time_s,
@@ -143,10 +152,10 @@ class StateSample:
         """The sample of :func:`decode_fields`' tuple."""
         aid, seq, order, flags, t, floats = fields
         d = np.array(floats, dtype=float)  # one array; the fields are views of it
-        return cls(aircraft_id=aid, sequence=seq, time_s=t, position_m=d[0:3],
-                   velocity_m_s=d[3:6], acceleration_m_s2=d[6:9], jerk_m_s3=d[9:12],
-                   quaternion=d[12:16], body_rate_rad_s=d[16:19], order=order, flags=flags,
-                   data=d)
+        return cls(aircraft_id=aid, sequence=seq, time_s=t, position_m=d[PAYLOAD_POS],
+                   velocity_m_s=d[PAYLOAD_VEL], acceleration_m_s2=d[PAYLOAD_ACC],
+                   jerk_m_s3=d[PAYLOAD_JERK], quaternion=d[PAYLOAD_QUAT],
+                   body_rate_rad_s=d[PAYLOAD_RATE], order=order, flags=flags, data=d)
 
 
 def decode_fields(payload: bytes) -> tuple[int, int, int, int, float, tuple[float, ...]]:

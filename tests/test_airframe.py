@@ -383,6 +383,7 @@ def _port_free(port: int) -> bool:
         s.close()
 
 
+@pytest.mark.system
 def test_pymavlink_mavutil_gcs_style_client_on_px4_ports(tmp_path):
     from pymavlink import mavutil
 

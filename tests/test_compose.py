@@ -322,8 +322,8 @@ def test_bad_env_value_is_ignored_when_the_flag_is_given(clean_env) -> None:
 
 
 def test_signing_key_file_variable_still_reaches_the_airframe(clean_env, tmp_path) -> None:
+    from ground.ops.vehicle import airframe_config_from_args as config_from_args
     from protocol.signing import load_signing_key
-    from sitl.vehicle.airframe import config_from_args
 
     key = tmp_path / "key"
     key.write_text("cd" * 32)

@@ -157,6 +157,7 @@ def _check_flyable_acceptance(s: dict) -> None:
     assert s["attitude_under_5deg_s"][0] is not None and s["attitude_under_5deg_s"][0] <= 2.0
 
 
+@pytest.mark.system
 def test_paper_flyable_through_the_cli(tmp_path):
     out = tmp_path / "paper"
     proc = subprocess.run(
@@ -170,6 +171,7 @@ def test_paper_flyable_through_the_cli(tmp_path):
     assert (out / "figures" / "fig2_distances_thrusts_errors.png").exists()
 
 
+@pytest.mark.slow
 def test_paper_flyable_with_20ms_motor_lag():
     s = load_scenario("paper")
     s = with_overrides(s, airframes=tuple(
@@ -197,6 +199,7 @@ def test_sweep_writes_its_table(tmp_path):
     assert rep["worst"]["worst_min_separation_m"] > 10.0
 
 
+@pytest.mark.slow
 def test_sweep_of_20_seeds_has_no_collision(tmp_path):
     """Acceptance 2 of the flyable issue: 20 seeds (tilt up to 120 deg, any yaw, +-2 m), the
     full 180 s each, zero collisions; the worst minimum separation is reported."""

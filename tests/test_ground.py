@@ -24,7 +24,7 @@ import zenoh
 from ground.ops.launcher import DEFAULT_SPIN_US
 from ground.output.log import Log, read_log
 from ground.scenario.loader import load_scenario
-from ground.sim.simulate import run_fixed_step
+from ground.sim.fixed_step import run_fixed_step
 
 PY = sys.executable
 
@@ -106,7 +106,7 @@ class Swarm:
     def airframes(self, realtime: bool = False, extra: tuple = ()) -> list[subprocess.Popen]:
         out = []
         for i in range(self.n):
-            cmd = [PY, "-m", "sitl.vehicle.airframe", "--instance", str(i),
+            cmd = [PY, "-m", "ground.cli", "airframe", "--instance", str(i),
                    "--scenario", self.scenario,
                    "--base-port", str(self.base), "--quiet", *extra]
             if realtime:
@@ -119,7 +119,7 @@ class Swarm:
 
     def ground(self, *args: str, listen: bool = True, name: str = "ground") -> subprocess.Popen:
         z = ["--zenoh-listen", self.zenoh] if listen else ["--zenoh-connect", self.zenoh]
-        cmd = [PY, "-m", "ground.service.service", "--scenario", self.scenario, "--base-port",
+        cmd = [PY, "-m", "ground.cli", "ground", "--scenario", self.scenario, "--base-port",
                str(self.base), "--bind", "127.0.0.1", "--quiet", *z, *args]
         log = open(self.tmp / f"{name}.log", "w")  # noqa: SIM115
         p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
@@ -196,9 +196,9 @@ def test_quadswarm_run_refuses_a_bad_spin(tmp_path, value):
     assert proc.returncode == 2
     assert "spin_us must be a finite number >= 0" in proc.stderr
     assert not (tmp_path / "run" / "logs").exists()  # nothing was started
-    for module, prog in (("sitl.vehicle.airframe", "airframe"),
-                         ("ground.service.service", "ground")):
-        p = subprocess.run([PY, "-m", module, "--scenario", "paper", "--spin-us", value],
+    for prog in ("airframe", "ground"):
+        p = subprocess.run([PY, "-m", "ground.cli", prog, "--scenario", "paper", "--spin-us",
+                            value],
                            capture_output=True, text=True, timeout=120)
         assert p.returncode == 2 and f"quadswarm {prog}: --spin-us" in p.stderr, p.stderr
 
@@ -225,7 +225,7 @@ def test_outside_zenoh_subscriber_decodes_live_states(swarm, tmp_path):
         deadline = time.monotonic() + 120
         while g.poll() is None and time.monotonic() < deadline:
             time.sleep(0.1)
-    assert g.returncode == 0, (tmp_path / "ground.output.log").read_text()
+    assert g.returncode == 0, (tmp_path / "ground.log").read_text()
     assert len(got) > 100
     key, v = got[-1]
     assert v[0] == b"QSWS" and v[1] == 1
@@ -248,7 +248,7 @@ def test_malformed_zenoh_samples_are_counted_not_fatal(swarm, tmp_path):
             pub.put(b"\x00" * 37)
             pub.put(os.urandom(180))
             time.sleep(0.01)
-    assert g.returncode == 0, (tmp_path / "ground.output.log").read_text()
+    assert g.returncode == 0, (tmp_path / "ground.log").read_text()
     s = json.loads((out / "summary.json").read_text())
     assert s["zenoh_samples_bad"] > 10 and s["completed"] is True
 

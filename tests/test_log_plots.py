@@ -10,6 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ground.output.euler import continuous_euler, principal_euler
+from ground.output.figure_parts import pair_distance_stats
+from ground.output.figures import FIG1_NAME, FIG2_NAME, FIG3_NAME
 from ground.output.log import (
     AIRCRAFT_FIELDS,
     SWARM_FIELDS,
@@ -20,17 +23,7 @@ from ground.output.log import (
     partial_path,
     read_log,
 )
-from ground.output.plots import (
-    FIG1_NAME,
-    FIG2_NAME,
-    FIG3_NAME,
-    continuous_euler,
-    pair_distance_stats,
-    plot_all,
-    principal_euler,
-    read_summary,
-    redraw,
-)
+from ground.output.plots import plot_all, read_summary, redraw
 
 
 def quat_from_euler(phi: np.ndarray, theta: np.ndarray, psi: np.ndarray) -> np.ndarray:
@@ -395,7 +388,8 @@ def test_read_summary(tmp_path: Path) -> None:
 
 
 def test_envelope_keeps_spikes() -> None:
-    from ground.output.plots import MAX_POINTS, _envelope_index
+    from ground.output.figure_parts import MAX_POINTS
+    from ground.output.figure_parts import envelope_index as _envelope_index
 
     y = np.zeros(100_003)
     y[54_321] = 1e8

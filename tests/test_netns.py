@@ -32,7 +32,7 @@ import netns  # noqa: E402  (tests/ is not a package)
 from ground.ops.compose import ROUTER_CONFIG_FILE, compose_services  # noqa: E402
 from ground.output.log import Log  # noqa: E402
 from ground.scenario.loader import load_scenario  # noqa: E402
-from ground.sim.simulate import run_fixed_step  # noqa: E402
+from ground.sim.fixed_step import run_fixed_step  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "scenarios" / "paper.toml"

@@ -34,6 +34,7 @@ def paper_exact(tmp_path_factory) -> tuple[dict, Path]:
     return json.loads((out / "summary.json").read_text()), out
 
 
+@pytest.mark.slow
 def test_paper_exact_meets_the_acceptance_numbers(paper_exact):
     s, _ = paper_exact
     assert s["mode"] == "exact" and s["n_aircraft"] == 6
@@ -47,6 +48,7 @@ def test_paper_exact_meets_the_acceptance_numbers(paper_exact):
     assert s["rotor_thrust_min_N"] < 0.0 and s["rotor_thrust_max_N"] > 1e6
 
 
+@pytest.mark.slow
 def test_paper_exact_lyapunov_V2_never_increases(paper_exact):
     """Acceptance 2: largest one-step relative increase of V2 <= 1e-9 of V2(0), evaluated at
     every accepted integrator step, the t = 40 s switch excluded."""
@@ -55,6 +57,7 @@ def test_paper_exact_lyapunov_V2_never_increases(paper_exact):
     assert s["V2_final"] < 1e-6 * s["V2_initial"]
 
 
+@pytest.mark.slow
 def test_paper_exact_outputs_are_complete(paper_exact):
     s, out = paper_exact
     log = read_log(out / "log.csv")
@@ -67,6 +70,7 @@ def test_paper_exact_outputs_are_complete(paper_exact):
     assert not list(out.glob("*.partial"))
 
 
+@pytest.mark.slow
 def test_tighter_tolerance_does_not_move_the_headline_numbers(paper_exact):
     """docs/errata.md: the run must stay finite through the switch and the numbers must not
     depend on the tolerance. Compared over the first 45 s (through the t = 40 s switch)."""

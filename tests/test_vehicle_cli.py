@@ -22,6 +22,7 @@ def _scenario(tmp_path: Path, old: str, new: str) -> Path:
     return path
 
 
+@pytest.mark.system
 def test_airframe_starts_from_a_scenario_whose_gains_fail_the_grounds_checks(
         airframe_factory, tmp_path):
     bad = _scenario(tmp_path, "b = 140.0", "b = 1e9")  # b > chi*: (32) fails
@@ -37,6 +38,7 @@ def test_airframe_starts_from_a_scenario_whose_gains_fail_the_grounds_checks(
     assert c.arm().result == M.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.system
 def test_airframe_refuses_physical_values_the_vehicle_would_refuse(tmp_path):
     bad = _scenario(tmp_path, "mass_kg = 0.5", "mass_kg = -1.0")
     r = subprocess.run([sys.executable, "-m", "ground.cli", "airframe", "--scenario", str(bad),

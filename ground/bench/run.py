@@ -20,7 +20,7 @@ import numpy as np
 from ground.ops.launcher import DEFAULT_SPIN_US, Launcher
 from ground.output.log import Log, read_log
 from ground.scenario.loader import load_scenario
-from ground.sim.simulate import run_fixed_step
+from ground.sim.fixed_step import run_fixed_step
 
 
 def _children_cpu() -> float:

@@ -1,7 +1,8 @@
 """``quadswarm run``: the swarm end to end as separate OS processes.
 
 Starts one airframe process per aircraft (``quadswarm airframe --instance I``) and the ground
-service (``quadswarm ground``), waits for the ground service to finish the scenario, and
+service (``quadswarm ground``) — the very commands users run, as ``python -m ground.cli`` —
+waits for the ground service to finish the scenario, and
 shuts everything down. Any of: Ctrl-C / SIGTERM, a child that exits early, or the timeout
 stops every process and says why; children die with the launcher (PR_SET_PDEATHSIG), so no
 orphan survives even a ``kill -9`` of the launcher. Outputs are the ground service's
@@ -23,11 +24,26 @@ import time
 from pathlib import Path
 
 PR_SET_PDEATHSIG = 1
+#: the ``quadswarm`` command of this interpreter
+QUADSWARM = (sys.executable, "-m", "ground.cli")
 #: lockstep: how long every process busy-polls (yielding the CPU) for its next datagram
 #: before it blocks. A blocking wait costs a wake-up per datagram (tens of microseconds on a
 #: VM, for the sender and the sleeper), which is most of a lockstep step; spinning trades
 #: that for CPUs kept busy while the swarm runs. ``--spin-us 0`` always blocks.
 DEFAULT_SPIN_US = 2000.0
+
+
+#: the QUADSWARM_* variables the children see; the launcher passes every other setting as a
+#: flag, so an operator's variables for a deployment (compose) cannot change the run
+CHILD_ENV_PREFIXES = ("QUADSWARM_SIGNING_KEY", "QUADSWARM_ZENOH_")
+
+
+def child_environment(environ: dict[str, str] | None = None) -> dict[str, str]:
+    """The children's environment: ours without QUADSWARM_* variables but the signing key's
+    and the Zenoh session's (:data:`CHILD_ENV_PREFIXES`)."""
+    env = os.environ if environ is None else environ
+    return {k: v for k, v in env.items()
+            if not k.startswith("QUADSWARM_") or k.startswith(CHILD_ENV_PREFIXES)}
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
@@ -72,8 +88,9 @@ class Launcher:
     def _spawn(self, name: str, args: list[str], log_path: Path | None) -> None:
         out = open(log_path, "w") if log_path else subprocess.DEVNULL  # noqa: SIM115
         self.children[name] = subprocess.Popen(
-            [sys.executable, "-m", *args], stdout=out, stderr=subprocess.STDOUT if log_path
-            else None, stdin=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+            [*QUADSWARM, *args], stdout=out, stderr=subprocess.STDOUT if log_path
+            else None, stdin=subprocess.DEVNULL, env=child_environment(),
+            preexec_fn=_die_with_parent)
 
     def start(self) -> None:
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -81,14 +98,14 @@ class Launcher:
         logs.mkdir(exist_ok=True)
         bp = ["--base-port", str(self.base_port)] if self.base_port else []
         for i in range(self.n):
-            args = ["sitl.vehicle.airframe", "--instance", str(i), "--scenario", self.scenario_arg,
+            args = ["airframe", "--instance", str(i), "--scenario", self.scenario_arg,
                     "--quiet", *bp, *self.extra_airframe]
             if self.realtime:
                 args.append("--realtime")
             elif self.spin_us:
                 args += ["--spin-us", repr(self.spin_us)]
             self._spawn(f"airframe-{i}", args, logs / f"airframe-{i}.log")
-        g = ["ground.service.service", "--scenario", self.scenario_arg, "--out", str(self.out_dir),
+        g = ["ground", "--scenario", self.scenario_arg, "--out", str(self.out_dir),
              "--swarm", self.swarm, "--zenoh-listen", self.zenoh_listen, "--bind", "127.0.0.1",
              *bp, *self.extra_ground]
         if self.realtime:
@@ -101,9 +118,9 @@ class Launcher:
             g.append("--quiet")
         # The ground service's progress bar and log go to our stderr.
         self.children["ground"] = subprocess.Popen(
-            [sys.executable, "-m", *g], stdin=subprocess.DEVNULL,
+            [*QUADSWARM, *g], stdin=subprocess.DEVNULL,
             stdout=open(logs / "ground.out", "w"),  # noqa: SIM115
-            preexec_fn=_die_with_parent)
+            env=child_environment(), preexec_fn=_die_with_parent)
 
     def wait(self) -> int:
         deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s

@@ -68,13 +68,3 @@ def main_router(args: argparse.Namespace) -> int:
             signal.signal(s, h)
     return 0
 
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="quadswarm router", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_router_arguments(p)
-    return main_router(p.parse_args(argv))
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

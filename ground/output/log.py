@@ -89,17 +89,18 @@ from typing import IO
 
 import numpy as np
 
+POSITION_FIELDS = ("x_m", "y_m", "z_m")
+VELOCITY_FIELDS = ("vx_m_s", "vy_m_s", "vz_m_s")
+QUATERNION_FIELDS = ("qw", "qx", "qy", "qz")
+EULER_FIELDS = ("roll_rad", "pitch_rad", "yaw_rad")
+BODY_RATE_FIELDS = ("p_rad_s", "q_rad_s", "r_rad_s")
+THRUST_FIELDS = ("f1_n", "f2_n", "f3_n", "f4_n")
+POSITION_ERROR_FIELDS = ("ex_m", "ey_m", "ez_m")
+REPULSION_FIELDS = ("rep_x", "rep_y", "rep_z")
 AIRCRAFT_FIELDS: tuple[str, ...] = (
-    "x_m", "y_m", "z_m",
-    "vx_m_s", "vy_m_s", "vz_m_s",
-    "qw", "qx", "qy", "qz",
-    "roll_rad", "pitch_rad", "yaw_rad",
-    "p_rad_s", "q_rad_s", "r_rad_s",
-    "f1_n", "f2_n", "f3_n", "f4_n",
-    "ex_m", "ey_m", "ez_m",
-    "yaw_err_rad", "att_err_rad",
-    "rep_x", "rep_y", "rep_z",
-)  # fmt: skip
+    *POSITION_FIELDS, *VELOCITY_FIELDS, *QUATERNION_FIELDS, *EULER_FIELDS, *BODY_RATE_FIELDS,
+    *THRUST_FIELDS, *POSITION_ERROR_FIELDS, "yaw_err_rad", "att_err_rad", *REPULSION_FIELDS,
+)
 """Per-aircraft column suffixes, in file order; column name is ``f"a{k}_{suffix}"``."""
 
 SWARM_FIELDS: tuple[str, ...] = ("V1", "V2", "min_sep_m")
@@ -278,31 +279,31 @@ class Log:
     # --- per-aircraft stacks (rows, N, m) -------------------------------------------
     def positions(self) -> np.ndarray:
         """Earth-frame positions, m, (rows, N, 3)."""
-        return self._stack(AIRCRAFT_FIELDS[0:3])
+        return self._stack(POSITION_FIELDS)
 
     def velocities(self) -> np.ndarray:
         """Earth-frame velocities, m/s, (rows, N, 3)."""
-        return self._stack(AIRCRAFT_FIELDS[3:6])
+        return self._stack(VELOCITY_FIELDS)
 
     def quaternions(self) -> np.ndarray:
         """Hamilton scalar-first quaternions, (rows, N, 4)."""
-        return self._stack(AIRCRAFT_FIELDS[6:10])
+        return self._stack(QUATERNION_FIELDS)
 
     def euler(self) -> np.ndarray:
         """Principal ZYX (roll, pitch, yaw), rad, (rows, N, 3)."""
-        return self._stack(AIRCRAFT_FIELDS[10:13])
+        return self._stack(EULER_FIELDS)
 
     def body_rates(self) -> np.ndarray:
         """Body-frame rates (p, q, r), rad/s, (rows, N, 3)."""
-        return self._stack(AIRCRAFT_FIELDS[13:16])
+        return self._stack(BODY_RATE_FIELDS)
 
     def thrusts(self) -> np.ndarray:
         """Rotor thrusts f1..f4, N, (rows, N, 4)."""
-        return self._stack(AIRCRAFT_FIELDS[16:20])
+        return self._stack(THRUST_FIELDS)
 
     def position_errors(self) -> np.ndarray:
         """eta_1 - eta_1d, m, earth frame, (rows, N, 3)."""
-        return self._stack(AIRCRAFT_FIELDS[20:23])
+        return self._stack(POSITION_ERROR_FIELDS)
 
     def yaw_errors(self) -> np.ndarray:
         """Wrapped psi - psi_d, rad, (rows, N)."""
@@ -314,7 +315,7 @@ class Log:
 
     def repulsion(self) -> np.ndarray:
         """Repulsive force Omega_i^Re, earth frame, (rows, N, 3)."""
-        return self._stack(AIRCRAFT_FIELDS[25:28])
+        return self._stack(REPULSION_FIELDS)
 
 
 def _infer_n_aircraft(columns: Sequence[str]) -> int:

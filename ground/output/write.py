@@ -38,7 +38,7 @@ def write_summary(path: Path, summary: dict) -> None:
 
 
 def write_outputs(result, out_dir: Path, *, plots: bool = True) -> dict[str, Path]:
-    """Write log, figures and (last) summary of a :class:`ground.sim.simulate.SimResult`."""
+    """Write log, figures and (last) summary of a :class:`ground.sim.model.SimResult`."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary_path = out_dir / "summary.json"

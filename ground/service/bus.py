@@ -63,23 +63,15 @@ class ZenohOptions:
 
 
 def add_zenoh_arguments(p) -> None:
-    env = os.environ.get
+    """The Zenoh options (their ``QUADSWARM_ZENOH_*`` defaults: ``ground.cli``)."""
     g = p.add_argument_group("Zenoh")
-    g.add_argument("--zenoh-mode", choices=["peer", "client"],
-                   default=env("QUADSWARM_ZENOH_MODE", "peer"))
-    g.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT",
-                   default=_env_list("QUADSWARM_ZENOH_LISTEN"),
+    g.add_argument("--zenoh-mode", choices=["peer", "client"], default="peer")
+    g.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", default=None,
                    help=f"listen endpoint (repeatable; default {DEFAULT_LISTEN} in peer mode)")
-    g.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT",
-                   default=_env_list("QUADSWARM_ZENOH_CONNECT"),
+    g.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", default=None,
                    help="router or peer to connect to, e.g. tcp/HOST:7447 (repeatable)")
-    g.add_argument("--zenoh-config", metavar="FILE", default=env("QUADSWARM_ZENOH_CONFIG"),
+    g.add_argument("--zenoh-config", metavar="FILE", default=None,
                    help="Zenoh JSON5 config file (TLS, auth, access control...)")
-
-
-def _env_list(name: str) -> list[str] | None:
-    v = os.environ.get(name)
-    return [x for x in v.split(",") if x] if v else None
 
 
 def make_config(opts: ZenohOptions) -> zenoh.Config:

@@ -1,0 +1,261 @@
+"""One aircraft's agent: its MAVLink link to its airframe and what it knows of that airframe.
+
+:class:`Agent` owns one :class:`protocol.link.MavlinkLink` (UDP ``14540 + I``, PX4's offboard
+port; ``protocol.ports``). It keeps only frames whose source system is its airframe (others
+are counted), learns the airframe's address from the first frame it hears (the link's
+default peer, replaced when the airframe moves), reads the airframe's physical parameters
+with the parameter protocol (the controller uses those, not the scenario's, so
+heterogeneous swarms work), takes ODOMETRY as its state (NED/FRD -> the paper's frames in
+``protocol.frames``) and answers with HIL_ACTUATOR_CONTROLS. Message semantics:
+``docs/protocol.md``.
+
+Unsigned datagrams holding one ODOMETRY take the fast path
+(:func:`protocol.framing.fast_odometry`); everything else goes through the link's checked
+frames (checksum, then the signature hash before its timestamp) and pymavlink's decoder.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ground.control.agent import AircraftControl
+from ground.control.batch import normalised_controls
+from protocol import frames, ports
+from protocol import mavlink as pm
+from protocol.framing import fast_odometry
+from protocol.link import MavlinkLink, udp_socket
+from protocol.mavlink import M
+from protocol.params import param_id_text
+from protocol.zenoh_schema import FLAG_ARMED, FLAG_CRASHED, FLAG_FAILSAFE, encode_state
+
+_HIL = M.MAVLink_hil_actuator_controls_message
+_HIL_ID = M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+_HIL_PAYLOAD = _HIL.unpacker  # pymavlink's wire order: time_usec, flags, controls[16], mode
+_ZEROS = (0.0,) * 16  # the unused control channels
+#: after the last command of a step: the airframe re-sending that step's telemetry means
+#: the command was lost
+ROUND_COMMANDED = 4
+
+
+@dataclass
+class LinkStats:
+    """What one agent's link saw (``link_statistics`` of the summary)."""
+
+    mavlink_rx: int = 0  # frames from our airframe, taken
+    mavlink_ignored: int = 0  # checked frames from another system
+    odometry_rx: int = 0
+    odometry_skipped: int = 0  # real time: superseded by newer telemetry in the same read
+    commands_tx: int = 0
+    command_resends: int = 0
+    airframe: dict[str, int] = field(default_factory=dict)  # its counters, read at the end
+
+
+def agent_link(instance: int, bind_host: str, port: int, key: bytes | None) -> MavlinkLink:
+    """The ground side of instance ``instance``'s link, bound to ``(bind_host, port)``."""
+    return MavlinkLink(udp_socket(bind_host, port), ports.GROUND_SYSTEM_ID,
+                       ports.GROUND_COMPONENT_ID, key=key, link_id=(instance % 255) + 1,
+                       name=f"agent {ports.system_id(instance)}")
+
+
+@dataclass(eq=False)
+class Agent:
+    """One aircraft's agent (module docstring). Every field is declared here; the service
+    and the round machines change them only through the methods below or as the step's
+    bookkeeping (``step`` .. ``round``)."""
+
+    instance: int
+    scenario: Any  # ground.scenario: the fallbacks of QS_GRAVITY / QS_CTRL_RATE, the gains
+    link: MavlinkLink
+    controller_name: str
+    aircraft_id: int = field(init=False)
+    stats: LinkStats = field(default_factory=LinkStats)
+    # the airframe's parameters and the controller built from them
+    params: dict[str, float] = field(default_factory=dict)
+    param_count: int | None = None
+    control: AircraftControl | None = None
+    ctrl_rate: float = field(init=False)  # Hz, the airframe's step rate
+    period_us: int = 0  # the airframe's step, as it rounds it
+    f_max: float = 0.0  # N, control 1.0
+    reversible: bool = False
+    # what the airframe reported
+    arm_result: int | None = None  # COMMAND_ACK result of the last arm/disarm
+    armed: bool = False  # armed by us (the handshake completed)
+    failsafe: bool = False  # its heartbeat says CRITICAL while armed
+    crashed: bool = False  # its heartbeat said CRITICAL and disarmed (ground contact)
+    # the current step
+    step: int = -1
+    time_s: float = 0.0
+    time_usec: int = -1
+    t_rx: float = 0.0  # perf_counter of the step's telemetry
+    state: np.ndarray | None = None  # (13,) paper state (sitl.model.state layout)
+    acc: np.ndarray | None = None
+    jerk: np.ndarray | None = None
+    round: int = 0  # 1..3: that order published; ROUND_COMMANDED: command sent
+    last_command: bytes | None = None
+    last_rotors: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    done: bool = False
+
+    def __post_init__(self) -> None:
+        self.aircraft_id = ports.system_id(self.instance)
+        self.ctrl_rate = self.scenario.control_rate_hz
+
+    # -- link ---------------------------------------------------------------------------
+    @property
+    def peer(self) -> tuple[str, int] | None:
+        """The airframe's address once heard."""
+        return self.link.default_peer
+
+    def send(self, msg) -> None:
+        """Send a pymavlink message to the airframe (nothing before it is heard)."""
+        if self.link.peer_list:
+            self.link.send(msg)
+
+    def send_bytes(self, frame: bytes) -> None:
+        if self.link.peer_list:
+            self.link.send_bytes(frame)
+
+    def receive(self) -> list:
+        """Every message from our airframe waiting on the socket (module docstring)."""
+        out = []
+        link = self.link
+        stats = self.stats
+        target = self.aircraft_id
+        fast = link.verifier is None
+        while True:
+            got = link.recv()
+            if got is None:
+                return out
+            data, addr = got
+            if fast:
+                odo = fast_odometry(data)  # the per-step message, without pymavlink
+                if odo is not None:
+                    if odo.sysid != target:
+                        stats.mavlink_ignored += 1
+                        continue
+                    if addr != link.default_peer:
+                        link.set_default_peer(addr)
+                    stats.mavlink_rx += 1
+                    out.append(odo)
+                    continue
+            for frame in link.frames(data):
+                if frame.sysid != target:
+                    stats.mavlink_ignored += 1
+                    continue
+                m = link.decode(frame)
+                if m is None:
+                    continue
+                if addr != link.default_peer:
+                    link.set_default_peer(addr)
+                stats.mavlink_rx += 1
+                out.append(m)
+
+    def refused(self) -> int:
+        """Datagram parts the link refused (junk, signing, decode, socket errors)."""
+        return sum(self.link.rx_refused.values())
+
+    # -- what the airframe reports --------------------------------------------------------
+    def on_param_value(self, m) -> None:
+        self.params[param_id_text(m.param_id)] = float(m.param_value)
+        self.param_count = m.param_count
+
+    def on_command_ack(self, m) -> None:
+        if m.command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.arm_result = m.result
+
+    def on_heartbeat(self, m) -> None:
+        # The airframe reports CRITICAL both in failsafe (still armed) and after ground
+        # contact (it disarms).
+        critical = m.system_status == M.MAV_STATE_CRITICAL
+        armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.failsafe = critical and armed
+        if critical and not armed and self.armed:
+            self.crashed = True
+
+    @property
+    def flags(self) -> int:
+        """The ``protocol.zenoh_schema`` flags of this agent's samples."""
+        return ((FLAG_ARMED if self.armed else 0) | (FLAG_FAILSAFE if self.failsafe else 0)
+                | (FLAG_CRASHED if self.crashed else 0))
+
+    def build_controller(self) -> None:
+        """The controller of the airframe's parameters (all read by now)."""
+        p = self.params
+        J = np.array([[p["QS_IXX"], p["QS_IXY"], p["QS_IXZ"]],
+                      [p["QS_IXY"], p["QS_IYY"], p["QS_IYZ"]],
+                      [p["QS_IXZ"], p["QS_IYZ"], p["QS_IZZ"]]])
+        reversible = bool(int(p["QS_REVERSIBLE"]))
+        f_max = p["QS_FMAX"]
+        f_min = -f_max if reversible else p["QS_FMIN"]
+        if reversible and self.controller_name == "flyable":
+            f_min = 0.0  # the flyable allocation keeps rotors pushing
+        self.control = AircraftControl(
+            p["QS_MASS"], J, p["QS_ARM_L"], p["QS_YAW_E"], f_min, f_max,
+            p.get("QS_GRAVITY", self.scenario.g), self.scenario.gains,
+            controller=self.controller_name)
+        self.ctrl_rate = p.get("QS_CTRL_RATE", self.scenario.control_rate_hz)
+        self.period_us = int(round(1e6 / self.ctrl_rate))
+        self.f_max = f_max
+        self.reversible = reversible
+
+    # -- telemetry and commands -----------------------------------------------------------
+    def take_odometry(self, m) -> bool:
+        """Take the ODOMETRY of a new step (True); a repeat of the commanded step is
+        answered with the command again."""
+        if self.done or self.control is None or not self.armed:
+            return False
+        if m.time_usec == self.time_usec:
+            if self.last_command is not None and self.round == ROUND_COMMANDED:
+                # The airframe re-sent: our answer was lost. A fresh frame (new sequence
+                # number and, with signing, timestamp: a byte copy would be a replay).
+                self.send_bytes(self.controls_message(self.last_rotors))
+                self.stats.command_resends += 1
+            return False
+        if m.time_usec < self.time_usec:
+            return False
+        self.t_rx = time.perf_counter()
+        self.time_usec = m.time_usec
+        self.time_s = m.time_usec * 1e-6
+        self.step = int(round(self.time_s * self.ctrl_rate))
+        self.state = frames.state_from_odometry((m.x, m.y, m.z), m.q, (m.vx, m.vy, m.vz),
+                                                (m.rollspeed, m.pitchspeed, m.yawspeed))
+        self.acc = self.jerk = None
+        return True
+
+    def controls_message(self, rotors: np.ndarray) -> bytes:
+        """The HIL_ACTUATOR_CONTROLS frame of rotor thrusts (N) answering the current step
+        (rotor k -> channel k - 1, PX4's convention and the airframe's default motor map)."""
+        ctl, _ = normalised_controls(rotors[None, :], np.array([self.f_max]),
+                                     np.array([self.reversible]))
+        return self.controls_frame(ctl[0].tolist())
+
+    def controls_frame(self, controls: list[float]) -> bytes:
+        """The frame of normalised controls (:func:`ground.control.batch.normalised_controls`);
+        takes one sequence number of the link."""
+        payload = _HIL_PAYLOAD.pack(self.time_usec, pm.FLAG_LOCKSTEP, *controls,
+                                    *_ZEROS[len(controls):],
+                                    pm.MODE_ARMED if self.armed else 0)
+        return self.link.pack_payload(_HIL_ID, _HIL.crc_extra, payload)
+
+    def commanded(self, rotors: np.ndarray, frame: bytes, t_sent: float,
+                  duration_s: float) -> float:
+        """Book the command ``frame`` (thrusts ``rotors``) sent at ``t_sent``
+        (perf_counter); the latency from the step's telemetry, us."""
+        self.last_rotors = rotors
+        self.last_command = frame
+        self.stats.commands_tx += 1
+        self.round = ROUND_COMMANDED
+        if self.time_s >= duration_s - 1e-9:
+            self.done = True
+        return (t_sent - self.t_rx) * 1e6
+
+    def sample(self, order: int) -> bytes:
+        """The agent's state payload of the current step (protocol.zenoh_schema)."""
+        return encode_state(self.aircraft_id, self.step, self.time_s, order, self.flags,
+                            self.state, self.acc, self.jerk)
+
+
+__all__ = ["Agent", "LinkStats", "agent_link", "ROUND_COMMANDED"]

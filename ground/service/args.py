@@ -1,0 +1,85 @@
+"""``quadswarm ground``: its command-line options and the command.
+
+The options' environment defaults (``QUADSWARM_*``) are read by the one parser of
+``ground.cli``, not here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+
+from ground.service.bus import ZenohOptions, add_zenoh_arguments
+from ground.service.startup import STARTUP_TIMEOUT_S
+from protocol import ports
+from protocol.signing import load_signing_key
+
+
+def add_ground_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True)
+    p.add_argument("--aircraft", type=int, nargs="+", metavar="I", default=None,
+                   help="instances (0-based) whose agents run here (default: all)")
+    p.add_argument("--swarm", default="default", help="swarm name in the Zenoh key space")
+    p.add_argument("--bind", default="0.0.0.0",
+                   help="address the agents' MAVLink sockets bind")
+    p.add_argument("--base-port", type=int, default=None,
+                   help="one port scheme for all instances (protocol.ports)")
+    p.add_argument("--realtime", action="store_true", help="real-time mode (no lockstep)")
+    p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--out", type=Path, default=None, help="write log/summary/figures here")
+    p.add_argument("--controller", choices=["exact", "flyable"], default=None)
+    p.add_argument("--signing-key-file", default=None)
+    p.add_argument("--neighbour-timeout", type=float, default=0.5, metavar="S")
+    p.add_argument("--startup-timeout", type=float, default=STARTUP_TIMEOUT_S, metavar="S")
+    p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+                   help="lockstep: busy-poll (yielding the CPU) this long for telemetry after "
+                        "each command and arrival (faster lockstep, CPU kept busy; 0: block)")
+    p.add_argument("--quiet", action="store_true")
+    add_zenoh_arguments(p)
+
+
+def main_ground(args: argparse.Namespace) -> int:
+    from ground.scenario.loader import load_scenario
+    from ground.service.service import GroundService
+    from ground.service.startup import LinkError
+
+    logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING,
+                        format="%(asctime)s ground %(levelname)s %(message)s")
+    if not (math.isfinite(args.spin_us) and args.spin_us >= 0.0):
+        print(f"quadswarm ground: --spin-us {args.spin_us}: need a finite number >= 0",
+              file=sys.stderr)
+        return 2
+    scenario = load_scenario(args.scenario)
+    instances = args.aircraft if args.aircraft else list(range(scenario.n_aircraft))
+    bad = [i for i in instances if not 0 <= i < scenario.n_aircraft]
+    if bad:
+        print(f"quadswarm ground: instances {bad} not in the scenario's "
+              f"0..{scenario.n_aircraft - 1}", file=sys.stderr)
+        return 2
+    key = load_signing_key(args.signing_key_file)
+    plan = ports.PortPlan(base_port=args.base_port) if args.base_port else ports.DEFAULT_PORTS
+    svc = GroundService(scenario, instances, swarm=args.swarm,
+                        zenoh=ZenohOptions.from_args(args), realtime=args.realtime,
+                        bind_host=args.bind, port_plan=plan, key=key,
+                        duration_s=args.duration, out_dir=args.out,
+                        progress=False if args.quiet else None,
+                        neighbour_timeout_s=args.neighbour_timeout, controller=args.controller,
+                        startup_timeout_s=args.startup_timeout, spin_us=args.spin_us)
+    try:
+        summary = svc.run()
+    except LinkError as exc:
+        print(f"quadswarm ground: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        svc.close()
+    print(json.dumps({k: summary.get(k) for k in (
+        "scenario", "mode", "completed", "stop_reason", "min_separation_m",
+        "final_position_error_m", "command_latency_us", "wall_time_s")}, default=str))
+    return 0 if summary.get("completed") else 4
+
+
+__all__ = ["add_ground_arguments", "main_ground"]

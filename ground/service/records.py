@@ -1,0 +1,137 @@
+"""The ground service's records: run statistics, log rows, the summary and the outputs.
+
+Statistics (:class:`ground.sim.metrics.RunStats`) are pushed every step and folded in every
+few hundred; log rows are buffered per step until every aircraft's command of that step is
+in (a process that runs only some of the swarm's agents writes no log) and made after the
+run, off the lockstep's critical path. The summary is the one of every other mode
+(:func:`ground.sim.metrics.summary_from_log`) plus the distributed run's own keys.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ground.control.exact import D_ATT_ERR, S1_GUARD
+from ground.output.log import log_columns
+from ground.service.agent import Agent
+from ground.sim.metrics import RunStats, collision_distance, summary_from_log
+from ground.sim.model import Diagnostics, SimResult, SwarmModel
+
+
+class Records:
+    """Statistics and log rows of one ground process (module docstring)."""
+
+    def __init__(self, scenario, model: SwarmModel, all_ids: list[int], logging: bool) -> None:
+        self.scenario_name = scenario.name
+        self.model = model
+        self.n = len(all_ids)
+        self.logging = logging
+        self.out_every = max(1, int(round(scenario.control_rate_hz / scenario.output_rate_hz)))
+        self.stats = RunStats(self.n)
+        self.rows: list[np.ndarray] = []
+        self.pending_rows: dict[int, dict[int, tuple]] = {}
+        self.complete_rows: list[tuple[float, dict]] = []
+        self.latency_us: list[float] = []
+
+    def record(self, agents: list[Agent], t: float, step: int, X: np.ndarray,
+               rotors: np.ndarray, sat: np.ndarray, S1: np.ndarray, DIAG: np.ndarray,
+               nb_p: np.ndarray, use: np.ndarray, nb_ids: np.ndarray) -> None:
+        """Statistics and log rows of the given agents' commands at one step (time t, control
+        step ``step``; the agents may have moved on since): own states X (m, 13), rotors
+        (m, 4), sat (m,), stage-1 rows S1 and diagnostics DIAG; the neighbour positions they
+        used are ``nb_p[use[i]]`` (ids ``nb_ids``). Buffered (module docstring)."""
+        self.stats.push(tuple(a.instance for a in agents), [a.aircraft_id for a in agents],
+                        t, X, rotors, sat, S1[:, S1_GUARD], DIAG[:, D_ATT_ERR], nb_p, use,
+                        nb_ids)
+        if not self.logging:
+            return
+        if step % self.out_every:
+            return
+        slot = self.pending_rows.setdefault(step, {})
+        for i, a in enumerate(agents):
+            slot[a.instance] = (X[i].copy(), S1[i].copy(), DIAG[i].copy(), rotors[i].copy(),
+                                sat[i])
+        if len(slot) == self.n:
+            self.complete_rows.append((t, slot))
+            del self.pending_rows[step]
+
+    def finish(self) -> None:
+        """Fold the last statistics in and make the log rows (after the run)."""
+        self.stats.flush()
+        for t, slot in self.complete_rows:
+            self._emit_row(t, slot)
+        self.complete_rows = []
+
+    def _emit_row(self, t: float, slot: dict) -> None:
+        n = self.n
+        X = np.array([slot[i][0] for i in range(n)])
+        S1 = np.array([slot[i][1] for i in range(n)])
+        DIAG = np.array([slot[i][2] for i in range(n)])
+        ROT = np.array([slot[i][3] for i in range(n)])
+        sat = np.array([slot[i][4] for i in range(n)])
+        self.rows.append(self.model.log_row(t, X, Diagnostics(S1, ROT, DIAG),
+                                            extra=np.stack([sat, S1[:, S1_GUARD]], axis=1)))
+        self.stats.separation(t, X)
+
+    def columns(self) -> list[str]:
+        n = self.n
+        return log_columns(n, tuple(f"a{k}_{f}" for k in range(1, n + 1)
+                                    for f in ("sat", "guard")))
+
+    def latency_summary(self) -> dict:
+        lat = np.array(self.latency_us) if self.latency_us else np.array([math.nan])
+        return {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
+                "max": float(np.max(lat)), "count": len(self.latency_us)}
+
+    def summary(self, mode: str, wall_s: float, duration_s: float, agents: list[Agent],
+                process: dict) -> dict:
+        """The run's summary: with the whole swarm's log, :func:`summary_from_log`'s keys
+        (those of every mode) and the statistics', then ``process`` (this process's own:
+        link statistics, Zenoh counters, latency, ...); without, only ``process``."""
+        if self.logging and self.rows:
+            R = np.array(self.rows)
+            s = summary_from_log(self.model, mode, R, self.columns(), wall_s, duration_s)
+            s.update(self.stats.summary())
+            s["collision"] = bool(s["min_separation_m"] < collision_distance(self.model))
+            s["collision_distance_m"] = collision_distance(self.model)
+            s["controller"] = agents[0].controller_name
+            s["control_rate_hz"] = agents[0].ctrl_rate
+            s.update(process)
+            return s
+        return {"scenario": self.scenario_name, "aircraft": sorted(a.aircraft_id for a in agents),
+                "wall_time_s": wall_s, **process}
+
+    def write(self, out_dir: Path, summary: dict) -> None:
+        """``log.csv``, figures and (last) ``summary.json`` into ``out_dir``; only the
+        summary without the whole swarm's log."""
+        from ground.output.write import write_outputs, write_summary  # matplotlib: at the end
+
+        out_dir.mkdir(parents=True, exist_ok=True)
+        if self.logging and self.rows:
+            write_outputs(SimResult(self.scenario_name, summary["mode"], self.columns(),
+                                    np.array(self.rows), summary), out_dir)
+        else:
+            write_summary(out_dir / "summary.json", summary)
+
+
+def link_statistics(agents: list[Agent]) -> dict[str, dict]:
+    """Each agent's link counters by aircraft id."""
+    link = {}
+    for a in agents:
+        st = a.stats
+        link[str(a.aircraft_id)] = {
+            "mavlink_packets_received": st.mavlink_rx,
+            "mavlink_packets_sent": a.link.tx_frames,
+            "mavlink_bad_dropped": a.refused(),
+            "mavlink_refused": dict(a.link.rx_refused),
+            "mavlink_other_system": st.mavlink_ignored,
+            "odometry_received": st.odometry_rx, "odometry_skipped": st.odometry_skipped,
+            "commands_sent": st.commands_tx,
+            "command_resends": st.command_resends, "airframe_counters": st.airframe}
+    return link
+
+
+__all__ = ["Records", "link_statistics"]
