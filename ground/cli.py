@@ -15,119 +15,27 @@
     quadswarm bench airframe
 
 Environment: for the airframe, ground, run, router and health commands every option
---foo-bar takes its default from $QUADSWARM_FOO_BAR when that is set and not empty
-(switches: 1/true/yes/on or 0/false/no/off; lists: comma-separated); the command line wins.
-The one exception (:data:`ENV_NAMES`): ``quadswarm ground --bind`` reads
-$QUADSWARM_GROUND_BIND. This parser is the only place that reads these variables.
+--foo-bar takes its default from $QUADSWARM_FOO_BAR when that is set and not empty; the
+command line wins (``ground.ops.environment``, the only place that reads these variables).
+
+The composition root: the vehicle (``sitl``) and the ground (``ground``) meet only here and
+in ``ground.ops`` (e.g. a scenario becomes a vehicle configuration in
+``ground.ops.vehicle``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import re
 import sys
 from pathlib import Path
 
-ENV_PREFIX = "QUADSWARM_"
-_TRUE = {"1", "true", "yes", "on"}
-_FALSE = {"0", "false", "no", "off"}
-
-
-#: documented variable names that differ from the rule, per subcommand: option -> variable
-ENV_NAMES: dict[str, dict[str, str]] = {"ground": {"--bind": "QUADSWARM_GROUND_BIND"}}
-
-
-def env_var(action: argparse.Action, names: dict[str, str] | None = None) -> str | None:
-    """The environment variable of an option: ``--foo-bar`` -> ``QUADSWARM_FOO_BAR``, unless
-    ``names`` (an :data:`ENV_NAMES` entry) names another."""
-    longs = [o for o in action.option_strings if o.startswith("--")]
-    if not longs or isinstance(action, argparse._HelpAction | argparse._VersionAction):
-        return None
-    if names and longs[0] in names:
-        return names[longs[0]]
-    return ENV_PREFIX + longs[0][2:].upper().replace("-", "_")
-
-
-class _FromEnv:
-    """Placeholder for a value still to be converted from the environment (only when the
-    command line does not replace it, so a bad variable never hides a good flag)."""
-
-    def __init__(self, name: str, raw: str) -> None:
-        self.name, self.raw = name, raw
-
-
-class QuadswarmParser(argparse.ArgumentParser):
-    """An ArgumentParser whose options can default from ``QUADSWARM_*`` variables
-    (``env_defaults = True``; read at parse time, only for the subcommand being run)."""
-
-    env_defaults = False
-    env_names: dict[str, str] = {}  # this subcommand's ENV_NAMES entry
-
-    def parse_known_args(self, args=None, namespace=None):
-        if not self.env_defaults:
-            return super().parse_known_args(args, namespace)
-        ns = argparse.Namespace() if namespace is None else namespace
-        pending: list[tuple[argparse.Action, _FromEnv]] = []
-        required: list[argparse.Action] = []
-        for a in self._actions:
-            name = env_var(a, self.env_names)
-            raw = os.environ.get(name, "") if name else ""
-            if not raw.strip():  # unset or empty (compose's ${NAME:-}) = not given
-                continue
-            if isinstance(a, argparse._AppendAction):
-                # flags add to the environment's list, like a list default
-                setattr(ns, a.dest, self._env_items(a, name, raw))
-            elif isinstance(a, argparse._StoreAction | argparse._StoreConstAction):
-                placeholder = _FromEnv(name, raw.strip())
-                setattr(ns, a.dest, placeholder)
-                pending.append((a, placeholder))
-            else:
-                continue
-            if a.required:
-                a.required = False
-                required.append(a)
-        try:
-            ns, extras = super().parse_known_args(args, ns)
-        finally:
-            for a in required:
-                a.required = True
-        for a, placeholder in pending:
-            if getattr(ns, a.dest, None) is placeholder:
-                setattr(ns, a.dest, self._env_value(a, placeholder.name, placeholder.raw))
-        return ns, extras
-
-    def _env_error(self, a: argparse.Action, name: str, raw: str, why: str):
-        self.error(f"argument {'/'.join(a.option_strings)}: invalid value {raw!r} "
-                   f"from environment variable {name}: {why}")
-
-    def _env_convert(self, a: argparse.Action, name: str, raw: str):
-        try:
-            value = self._get_value(a, raw)
-            self._check_value(a, value)
-        except (argparse.ArgumentError, TypeError, ValueError) as exc:
-            self._env_error(a, name, raw, getattr(exc, "message", str(exc)))
-        return value
-
-    def _env_items(self, a: argparse.Action, name: str, raw: str) -> list:
-        return [self._env_convert(a, name, x) for x in re.split(r"[,\s]+", raw) if x]
-
-    def _env_value(self, a: argparse.Action, name: str, raw: str):
-        if isinstance(a, argparse._StoreConstAction):  # store_true / store_false / const
-            word = raw.lower()
-            if word in _TRUE:
-                return a.const
-            if word in _FALSE:
-                return a.default
-            self._env_error(a, name, raw, f"expected one of {sorted(_TRUE | _FALSE)}")
-        if a.nargs in (argparse.ONE_OR_MORE, argparse.ZERO_OR_MORE) or isinstance(a.nargs, int):
-            return self._env_items(a, name, raw)
-        return self._env_convert(a, name, raw)
-
+from ground.ops.environment import ENV_NAMES, QuadswarmParser
 
 
 def _add_sim(sub: argparse._SubParsersAction) -> None:
+    from ground.scenario.model import EXACT_METHODS
+
     p = sub.add_parser("sim", help="run a scenario in one process (centralised)")
     p.add_argument("--scenario", required=True, help="scenario name (scenarios/NAME.toml) or path")
     p.add_argument("--out", required=True, type=Path, help="output directory")
@@ -136,7 +44,7 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, help="simulated seconds")
     p.add_argument("--rtol", type=float, default=None, help="exact mode: relative tolerance")
     p.add_argument("--atol", type=float, default=None, help="exact mode: absolute tolerance")
-    p.add_argument("--method", choices=["RK45", "DOP853"], default=None,
+    p.add_argument("--method", choices=EXACT_METHODS, default=None,
                    help="exact mode: adaptive integrator")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -159,7 +67,8 @@ def apply_overrides(scenario, args: argparse.Namespace):
     """The scenario with the command line's fixed-step overrides, re-checked."""
     import dataclasses
 
-    from ground.scenario.loader import check_scenario, with_overrides
+    from ground.scenario.checks import check_scenario
+    from ground.scenario.loader import with_overrides
 
     changes: dict = {}
     if args.controller:
@@ -185,7 +94,8 @@ def apply_overrides(scenario, args: argparse.Namespace):
 def _cmd_sim(args: argparse.Namespace) -> int:
     from ground.output.write import write_outputs
     from ground.scenario.loader import load_scenario
-    from ground.sim.simulate import run_exact, run_fixed_step
+    from ground.sim.exact import run_exact
+    from ground.sim.fixed_step import run_fixed_step
 
     scenario = apply_overrides(load_scenario(args.scenario), args)
     progress = False if args.quiet else None
@@ -401,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return main_health(_health_parser().parse_args(argv[1:]))
     args = build_parser().parse_args(argv)
-    from ground.scenario.loader import ScenarioError
+    from ground.scenario.model import ScenarioError
 
     try:
         handler = {"sim": _cmd_sim, "plot": _cmd_plot, "bench": _cmd_bench,

@@ -220,17 +220,18 @@ def fast_hil_actuator_controls(data: bytes) -> tuple | None:
     return _HIL_PACK.unpack_from(payload)
 
 
-def hil_actuator_controls_frame(mav, time_usec: int, controls: Sequence[float], mode: int,
-                                flags: int) -> bytes:
-    """A HIL_ACTUATOR_CONTROLS frame byte-identical to pymavlink's pack (signed if ``mav``
-    signs); advances ``mav.seq``."""
+def hil_actuator_controls_payload(time_usec: int, controls: Sequence[float], mode: int,
+                                  flags: int) -> bytes:
+    """The wire-order HIL_ACTUATOR_CONTROLS payload (channels beyond ``controls`` zero), to
+    frame with ``MavlinkLink.pack_payload(*HIL_ACTUATOR_CONTROLS, payload)``."""
     ctl = list(controls) + [0.0] * (16 - len(controls))
-    frame = frame_v2(mav, _HIL_ID, _HIL_CLS.crc_extra,
-                     _HIL_PACK.pack(time_usec, flags, *ctl, mode))
-    mav.seq = (mav.seq + 1) % 256
-    return frame
+    return _HIL_PACK.pack(time_usec, flags, *ctl, mode)
+
+
+#: (message id, CRC_EXTRA) of HIL_ACTUATOR_CONTROLS, for framing its payload
+HIL_ACTUATOR_CONTROLS = (_HIL_ID, _HIL_EXTRA)
 
 
 __all__ = ["Frame", "Junk", "JUNK_KINDS", "Odometry", "scan_frames", "frame_v2",
            "odometry_payload", "fast_odometry", "fast_hil_actuator_controls",
-           "hil_actuator_controls_frame"]
+           "hil_actuator_controls_payload", "HIL_ACTUATOR_CONTROLS"]

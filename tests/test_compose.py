@@ -169,6 +169,7 @@ def _config(path: Path, env: dict | None = None) -> dict:
     return _yaml_to_json(r.stdout, exe)
 
 
+@pytest.mark.system
 def test_docker_compose_config_of_the_shipped_file() -> None:
     c = _config(SHIPPED)
     sv = c["services"]
@@ -208,6 +209,7 @@ def test_docker_compose_config_of_the_shipped_file() -> None:
     assert c["volumes"] == {"quadswarm-out": {}}
 
 
+@pytest.mark.system
 def test_docker_compose_interpolates_the_operators_variables() -> None:
     env = {"QUADSWARM_SWARM": "alpha", "QUADSWARM_REALTIME": "1",
            "QUADSWARM_ZENOH_CONNECT": "tcp/10.0.0.5:7447", "QUADSWARM_DURATION": "20"}
@@ -218,6 +220,7 @@ def test_docker_compose_interpolates_the_operators_variables() -> None:
     assert sv["airframe-3"]["environment"]["QUADSWARM_REALTIME"] == "1"
 
 
+@pytest.mark.system
 def test_docker_compose_config_for_three_aircraft_with_options(tmp_path: Path) -> None:
     out = tmp_path / "compose.yaml"
     key = tmp_path / "key"
@@ -356,6 +359,7 @@ def _readline(proc: subprocess.Popen, prefix: str, timeout: float) -> str:
     raise AssertionError(f"no {prefix!r} line in {timeout} s")
 
 
+@pytest.mark.system
 def test_router_config_loads_in_zenoh_python() -> None:
     c = zenoh.Config.from_file(str(ROUTER_CONFIG_FILE))
     assert json.loads(c.get_json("mode")) == "router"
@@ -371,6 +375,7 @@ def _client(ep: str) -> zenoh.Session:
     return zenoh.open(conf)
 
 
+@pytest.mark.system
 def test_router_routes_between_clients_and_stops_on_sigterm() -> None:
     ep = f"tcp/127.0.0.1:{_free_tcp_port()}"
     proc = subprocess.Popen([*QUADSWARM, "router", "--config", str(ROUTER_CONFIG_FILE),
@@ -407,6 +412,7 @@ def test_router_routes_between_clients_and_stops_on_sigterm() -> None:
     assert rc == 0
 
 
+@pytest.mark.system
 def test_router_refuses_a_bad_config(tmp_path: Path) -> None:
     r = subprocess.run([*QUADSWARM, "router", "--config", str(tmp_path / "nope.json5")],
                        capture_output=True, text=True, timeout=60)
@@ -458,6 +464,7 @@ def test_health_with_signing(airframe_factory, tmp_path: Path, capsys) -> None:
                      "--signing-key-file", str(kf)]) == 1
 
 
+@pytest.mark.system
 def test_health_fails_when_nothing_listens() -> None:
     from sitl.pytest_plugin import free_udp_port
 

@@ -25,6 +25,9 @@ from ground.ops.launcher import DEFAULT_SPIN_US
 from ground.output.log import Log, read_log
 from ground.scenario.loader import load_scenario
 from ground.sim.fixed_step import run_fixed_step
+from ground.sim.metrics import SUMMARY_KEYS
+
+pytestmark = pytest.mark.system
 
 PY = sys.executable
 
@@ -175,6 +178,8 @@ def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path, spin):
         assert f"lockstep=1 signing=0 sched=batch spin_us={want_spin:g}" in ready
     assert s["duration_s"] == pytest.approx(6.0)
     assert _compare_with_in_process(out) <= 0.01
+    # the summary every mode carries (tests/test_sim_summary.py: exact and fixed step)
+    assert SUMMARY_KEYS <= set(s), sorted(SUMMARY_KEYS - set(s))
     link = s["link_statistics"]
     assert sorted(link) == [str(i) for i in range(1, 7)]
     for st in link.values():

@@ -7,8 +7,23 @@ import pytest
 
 from protocol import frames
 from protocol import mavlink as pm
-from protocol.framing import fast_hil_actuator_controls, fast_odometry, hil_actuator_controls_frame
+from protocol.framing import (
+    HIL_ACTUATOR_CONTROLS,
+    fast_hil_actuator_controls,
+    fast_odometry,
+    frame_v2,
+    hil_actuator_controls_payload,
+)
 from protocol.mavlink import M
+
+
+def hil_frame(mav, time_usec, controls, mode, flags) -> bytes:
+    """A HIL_ACTUATOR_CONTROLS frame of our framing; takes one sequence number of ``mav``."""
+    frame = frame_v2(mav, *HIL_ACTUATOR_CONTROLS,
+                     hil_actuator_controls_payload(time_usec, controls, mode, flags))
+    mav.seq = (mav.seq + 1) % 256
+    return frame
+
 
 
 def _mav(sysid=1, comp=1, key=None):
@@ -58,13 +73,13 @@ def test_fast_actuator_decode_is_what_pymavlink_decodes(controls):
     """The airframe's per-step fast path reads what the full parser reads, and refuses
     anything else (the full path then counts it)."""
     mav = _mav(255, 190)
-    frame = hil_actuator_controls_frame(mav, 123456, controls, pm.MODE_ARMED,
+    frame = hil_frame(mav, 123456, controls, pm.MODE_ARMED,
                                            pm.FLAG_LOCKSTEP)
     t = fast_hil_actuator_controls(frame)
     m = _mav(1, 1).parse_char(bytearray(frame))
     assert t == (m.time_usec, m.flags, *m.controls, m.mode)
     for bad in (frame[:-1], frame + b"\x00", frame[:14] + bytes([frame[14] ^ 1]) + frame[15:],
-                hil_actuator_controls_frame(_mav(255, 190, bytes(range(32))), 1, controls,
+                hil_frame(_mav(255, 190, bytes(range(32))), 1, controls,
                                                0, 0),
                 M.MAVLink_heartbeat_message(2, 0, 0, 0, 3, 3).pack(_mav())):
         assert fast_hil_actuator_controls(bad) is None
@@ -75,7 +90,7 @@ def test_fast_actuator_frame_is_pymavlink_pack(key):
     a, b = _mav(255, 190, key), _mav(255, 190, key)
     ctl = [0.25, 0.5, 0.75, 1.0]
     for t in (0, 4000, 8000):
-        fast = hil_actuator_controls_frame(a, t, ctl, pm.MODE_ARMED, pm.FLAG_LOCKSTEP)
+        fast = hil_frame(a, t, ctl, pm.MODE_ARMED, pm.FLAG_LOCKSTEP)
         ref = M.MAVLink_hil_actuator_controls_message(t, ctl + [0.0] * 12, pm.MODE_ARMED,
                                                       pm.FLAG_LOCKSTEP).pack(b)
         b.seq = (b.seq + 1) % 256  # as pymavlink's send() does after pack()

@@ -34,6 +34,8 @@ from ground.output.log import Log  # noqa: E402
 from ground.scenario.loader import load_scenario  # noqa: E402
 from ground.sim.fixed_step import run_fixed_step  # noqa: E402
 
+pytestmark = pytest.mark.system
+
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "scenarios" / "paper.toml"
 QUADSWARM = [sys.executable, "-m", "ground.cli"]  # the image's entrypoint, `quadswarm`

@@ -16,13 +16,21 @@ from ground.scenario.loader import load_scenario
 from ground.service.agent import Agent, agent_link
 from protocol import mavlink as pm
 from protocol import ports
-from protocol.framing import hil_actuator_controls_frame
+from protocol.framing import HIL_ACTUATOR_CONTROLS, frame_v2, hil_actuator_controls_payload
 from protocol.link import MavlinkLink, udp_socket
 from protocol.mavlink import M
 from protocol.signing import signing_timestamp
 from protocol.zenoh_schema import FLAG_ARMED, FLAG_CRASHED, FLAG_FAILSAFE, decode_fields
 
 KEY = bytes(range(32))
+
+def hil_frame(mav, time_usec, controls, mode, flags) -> bytes:
+    """A HIL_ACTUATOR_CONTROLS frame of our framing; takes one sequence number of ``mav``."""
+    frame = frame_v2(mav, *HIL_ACTUATOR_CONTROLS,
+                     hil_actuator_controls_payload(time_usec, controls, mode, flags))
+    mav.seq = (mav.seq + 1) % 256
+    return frame
+
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +73,7 @@ def test_controls_frame_is_pymavlink_pack_and_takes_one_sequence_number(scenario
         agent.time_usec = t_us
         ctl = [0.25, 0.5, 0.75, 1.0]
         assert agent.link.mav.seq == k
-        assert agent.controls_frame(ctl) == hil_actuator_controls_frame(
+        assert agent.controls_frame(ctl) == hil_frame(
             ref, t_us, ctl, pm.MODE_ARMED, pm.FLAG_LOCKSTEP)
     assert agent.link.mav.seq == 3
     agent.link.close()
@@ -195,6 +203,7 @@ def test_the_launcher_runs_the_quadswarm_commands(tmp_path, monkeypatch):
         assert "QUADSWARM_GROUND_HOST" not in env and env["QUADSWARM_SIGNING_KEY"] == KEY.hex()
 
 
+@pytest.mark.system
 def test_python_m_ground_cli_runs():
     import subprocess
 

@@ -22,7 +22,7 @@ starts on one host):
 
 Operator settings read at ``docker compose up`` time are ``QUADSWARM_*`` environment
 variables, interpolated as ``${QUADSWARM_SWARM:-default}`` (the CLI reads the very same
-names, :class:`ground.cli.QuadswarmParser`); the topology (N, instance numbers, ports,
+names, :class:`ground.ops.environment.QuadswarmParser`); the topology (N, instance numbers, ports,
 hostnames, mounts) is fixed when the file is generated.
 
 :func:`compose_services` is the model (also used to reproduce the topology without Docker,

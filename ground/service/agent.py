@@ -26,16 +26,12 @@ from ground.control.agent import AircraftControl
 from ground.control.batch import normalised_controls
 from protocol import frames, ports
 from protocol import mavlink as pm
-from protocol.framing import fast_odometry
+from protocol.framing import HIL_ACTUATOR_CONTROLS, fast_odometry, hil_actuator_controls_payload
 from protocol.link import MavlinkLink, udp_socket
 from protocol.mavlink import M
 from protocol.params import param_id_text
 from protocol.zenoh_schema import FLAG_ARMED, FLAG_CRASHED, FLAG_FAILSAFE, encode_state
 
-_HIL = M.MAVLink_hil_actuator_controls_message
-_HIL_ID = M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
-_HIL_PAYLOAD = _HIL.unpacker  # pymavlink's wire order: time_usec, flags, controls[16], mode
-_ZEROS = (0.0,) * 16  # the unused control channels
 #: after the last command of a step: the airframe re-sending that step's telemetry means
 #: the command was lost
 ROUND_COMMANDED = 4
@@ -86,6 +82,7 @@ class Agent:
     armed: bool = False  # armed by us (the handshake completed)
     failsafe: bool = False  # its heartbeat says CRITICAL while armed
     crashed: bool = False  # its heartbeat said CRITICAL and disarmed (ground contact)
+    crash_time_s: float | None = None  # the agent's time when it first saw the crash
     # the current step
     step: int = -1
     time_s: float = 0.0
@@ -172,8 +169,9 @@ class Agent:
         critical = m.system_status == M.MAV_STATE_CRITICAL
         armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
         self.failsafe = critical and armed
-        if critical and not armed and self.armed:
+        if critical and not armed and self.armed and not self.crashed:
             self.crashed = True
+            self.crash_time_s = self.time_s
 
     @property
     def flags(self) -> int:
@@ -235,10 +233,10 @@ class Agent:
     def controls_frame(self, controls: list[float]) -> bytes:
         """The frame of normalised controls (:func:`ground.control.batch.normalised_controls`);
         takes one sequence number of the link."""
-        payload = _HIL_PAYLOAD.pack(self.time_usec, pm.FLAG_LOCKSTEP, *controls,
-                                    *_ZEROS[len(controls):],
-                                    pm.MODE_ARMED if self.armed else 0)
-        return self.link.pack_payload(_HIL_ID, _HIL.crc_extra, payload)
+        payload = hil_actuator_controls_payload(self.time_usec, controls,
+                                                pm.MODE_ARMED if self.armed else 0,
+                                                pm.FLAG_LOCKSTEP)
+        return self.link.pack_payload(*HIL_ACTUATOR_CONTROLS, payload)
 
     def commanded(self, rotors: np.ndarray, frame: bytes, t_sent: float,
                   duration_s: float) -> float:

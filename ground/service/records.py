@@ -3,8 +3,9 @@
 Statistics (:class:`ground.sim.metrics.RunStats`) are pushed every step and folded in every
 few hundred; log rows are buffered per step until every aircraft's command of that step is
 in (a process that runs only some of the swarm's agents writes no log) and made after the
-run, off the lockstep's critical path. The summary is the one of every other mode
-(:func:`ground.sim.metrics.summary_from_log`) plus the distributed run's own keys.
+run, off the lockstep's critical path. The summary is built as every other mode's
+(:func:`ground.sim.metrics.run_summary`, the same keys), V2's increase taken between log
+rows, plus the distributed run's own keys.
 """
 
 from __future__ import annotations
@@ -14,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ground.control.exact import D_ATT_ERR, S1_GUARD
+from ground.control.exact import D_ATT_ERR, S1_ACTIVE, S1_CHI_MIN, S1_GUARD
 from ground.output.log import log_columns
 from ground.service.agent import Agent
-from ground.sim.metrics import RunStats, collision_distance, summary_from_log
+from ground.sim.metrics import RunStats, run_summary, switch_steps
 from ground.sim.model import Diagnostics, SimResult, SwarmModel
 
 
@@ -45,7 +46,7 @@ class Records:
         used are ``nb_p[use[i]]`` (ids ``nb_ids``). Buffered (module docstring)."""
         self.stats.push(tuple(a.instance for a in agents), [a.aircraft_id for a in agents],
                         t, X, rotors, sat, S1[:, S1_GUARD], DIAG[:, D_ATT_ERR], nb_p, use,
-                        nb_ids)
+                        nb_ids, active=S1[:, S1_ACTIVE], chi_min=S1[:, S1_CHI_MIN])
         if not self.logging:
             return
         if step % self.out_every:
@@ -88,17 +89,23 @@ class Records:
 
     def summary(self, mode: str, wall_s: float, duration_s: float, agents: list[Agent],
                 process: dict) -> dict:
-        """The run's summary: with the whole swarm's log, :func:`summary_from_log`'s keys
-        (those of every mode) and the statistics', then ``process`` (this process's own:
-        link statistics, Zenoh counters, latency, ...); without, only ``process``."""
+        """The run's summary: with the whole swarm's log, :func:`run_summary`'s keys (those
+        of every mode), then ``process`` (this process's own: link statistics, Zenoh
+        counters, latency, ...); without, only ``process``."""
         if self.logging and self.rows:
             R = np.array(self.rows)
-            s = summary_from_log(self.model, mode, R, self.columns(), wall_s, duration_s)
-            s.update(self.stats.summary())
-            s["collision"] = bool(s["min_separation_m"] < collision_distance(self.model))
-            s["collision_distance_m"] = collision_distance(self.model)
-            s["controller"] = agents[0].controller_name
-            s["control_rate_hz"] = agents[0].ctrl_rate
+            cols = self.columns()
+            t, V2 = R[:, 0], R[:, cols.index("V2")]
+            down = [a for a in agents if a.crashed]
+            crash = ({"time_s": min(a.crash_time_s for a in down),
+                      "aircraft": sorted(a.aircraft_id for a in down)} if down else None)
+            phys = agents[0].params.get("QS_PHYS_RATE", self.model.scenario.physics_rate_hz)
+            s = run_summary(
+                self.model, mode, R, cols, wall_s, duration_s, self.stats.stats, step_t=t,
+                step_V2=V2, jumps=switch_steps(t, self.model.reference.breakpoints),
+                controller=agents[0].controller_name, crash=crash, physics_rate_hz=phys,
+                control_rate_hz=agents[0].ctrl_rate,
+                integrator={"method": "RK4", "step_s": 1.0 / phys})
             s.update(process)
             return s
         return {"scenario": self.scenario_name, "aircraft": sorted(a.aircraft_id for a in agents),

@@ -37,6 +37,7 @@ from ground.sim.metrics import (
     fold_step,
     new_stats,
     run_summary,
+    switch_steps,
 )
 from ground.sim.model import Diagnostics, Physics, SimResult, SwarmModel, swarm_references
 from ground.sim.progress import Progress
@@ -206,9 +207,7 @@ def run_fixed_step(
     bar.close()
     wall = time.perf_counter() - wall0
     st = np.array(step_t)
-    crossing = np.zeros(len(st), dtype=bool)
-    for b in model.reference.breakpoints:
-        crossing[:-1] |= (st[:-1] < b) & (st[1:] >= b)
+    crossing = switch_steps(st, model.reference.breakpoints)
     down = np.nonzero(np.isfinite(stats[:, ST_CRASH]))[0]
     crash = ({"time_s": float(stats[down, ST_CRASH].min()),
               "aircraft": [int(i) + 1 for i in down]} if len(down) else None)

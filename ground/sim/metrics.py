@@ -223,6 +223,15 @@ def lyapunov_summary(t: np.ndarray, V2: np.ndarray, jumps: np.ndarray) -> dict:
             "V2_initial": float(V2[0]), "V2_final": float(V2[-1])}
 
 
+def switch_steps(t: np.ndarray, breakpoints) -> np.ndarray:
+    """``jumps[k]``: the step from t[k] to t[k+1] crosses a reference switch (for
+    :func:`lyapunov_summary`)."""
+    jumps = np.zeros(len(t), dtype=bool)
+    for b in breakpoints:
+        jumps[:-1] |= (t[:-1] < b) & (t[1:] >= b)
+    return jumps
+
+
 def run_summary(model, mode: str, rows: np.ndarray, cols: list[str], wall: float,
                 duration: float, stats: np.ndarray, *, step_t: np.ndarray,
                 step_V2: np.ndarray, jumps: np.ndarray, controller: str, crash: dict | None,

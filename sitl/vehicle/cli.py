@@ -181,19 +181,28 @@ def config_from_args(a: argparse.Namespace, base: AirframeConfig | None = None) 
     return cfg
 
 
+#: the loggers of a vehicle process: its own and its links' (protocol.link)
+VEHICLE_LOGGERS = ("quadswarm.airframe", "quadswarm.link")
+
+
 def setup_logging(quiet: bool, log_file: str | None) -> None:
+    """Errors (or everything but debug) to stderr, everything to ``log_file`` if given."""
     fmt = logging.Formatter("%(asctime)s airframe %(levelname)s %(message)s")
-    log.handlers.clear()
-    log.setLevel(logging.INFO)
-    log.propagate = False
     h = logging.StreamHandler(sys.stderr)
     h.setLevel(logging.ERROR if quiet else logging.INFO)
     h.setFormatter(fmt)
-    log.addHandler(h)
+    handlers: list[logging.Handler] = [h]
     if log_file:
         fh = logging.FileHandler(log_file)
         fh.setFormatter(fmt)
-        log.addHandler(fh)
+        handlers.append(fh)
+    for name in VEHICLE_LOGGERS:
+        lg = logging.getLogger(name)
+        lg.handlers.clear()
+        lg.setLevel(logging.INFO)
+        lg.propagate = False
+        for hd in handlers:
+            lg.addHandler(hd)
 
 
 def run(cfg: AirframeConfig) -> int:
