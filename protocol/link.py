@@ -156,29 +156,27 @@ class MavlinkLink:
             self.peer_list = list(self.peers)
 
     # -- sending --------------------------------------------------------------------------
-    # pack / pack_payload / send_payload are written out (no shared helper): they are the
-    # per-step path of every lockstep endpoint
+    def _stamp(self) -> None:
+        """Signing: the next frame's timestamp is max(last + 1, now) (the encoder adds 1)."""
+        if self.signing:
+            s = self.mav.signing
+            ts = signing_timestamp()
+            if ts > s.timestamp:
+                s.timestamp = ts
+
     def pack(self, msg) -> bytes:
         """The frame of a pymavlink message; takes a sequence number."""
-        mav = self.mav
-        if self.signing:
-            ts = signing_timestamp()
-            if ts > mav.signing.timestamp:
-                mav.signing.timestamp = ts
-        buf = msg.pack(mav)
-        mav.seq = (mav.seq + 1) & 0xFF
+        self._stamp()
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
         return buf
 
     def pack_payload(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
         """The frame of wire-order payload bytes (``protocol.framing.frame_v2``); takes a
         sequence number."""
-        mav = self.mav
-        if self.signing:
-            ts = signing_timestamp()
-            if ts > mav.signing.timestamp:
-                mav.signing.timestamp = ts
-        buf = frame_v2(mav, msgid, crc_extra, payload)
-        mav.seq = (mav.seq + 1) & 0xFF
+        self._stamp()
+        buf = frame_v2(self.mav, msgid, crc_extra, payload)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
         return buf
 
     def send(self, msg) -> None:
@@ -186,22 +184,8 @@ class MavlinkLink:
         self.send_bytes(self.pack(msg))
 
     def send_payload(self, msgid: int, crc_extra: int, payload: bytes) -> None:
-        """Frame ``payload`` and send it to every peer (the per-step hot path:
-        :meth:`pack_payload` and :meth:`send_bytes` written out)."""
-        mav = self.mav
-        if self.signing:
-            ts = signing_timestamp()
-            if ts > mav.signing.timestamp:
-                mav.signing.timestamp = ts
-        buf = frame_v2(mav, msgid, crc_extra, payload)
-        mav.seq = (mav.seq + 1) & 0xFF
-        sock = self.sock
-        for addr in self.peer_list:
-            try:
-                sock.sendto(buf, addr)
-                self.tx_frames += 1
-            except OSError:
-                self.tx_errors += 1
+        """Frame ``payload`` and send it to every peer (the per-step ODOMETRY)."""
+        self.send_bytes(self.pack_payload(msgid, crc_extra, payload))
 
     def send_bytes(self, buf: bytes) -> None:
         """Send a framed datagram to every peer (send errors are counted, not raised)."""

@@ -105,21 +105,22 @@ def fig1_trajectories(log: Log, path: Path, switch_times_s: Sequence[float], tit
     return path
 
 
+def _four_panels(fig_title: str, run_title: str) -> tuple[Figure, np.ndarray]:
+    """A 2 x 2 figure with the paper's caption and the run's title."""
+    fig = Figure(figsize=(12.0, 8.5), layout="constrained")
+    axs = fig.subplots(2, 2)
+    fig.suptitle(_title(fig_title, run_title), fontsize=11)
+    return fig, axs
+
+
 def fig2_distances_thrusts_errors(log: Log, path: Path, switch_times_s: Sequence[float],
                                   title: str) -> Path:
     n = log.n_aircraft
     t = log.t
     cols = colors(n)
-    fig = Figure(figsize=(12.0, 8.5), layout="constrained")
-    axs = fig.subplots(2, 2)
-    fig.suptitle(
-        _title(
-            "Fig. 2. A) Normalized value of relative distances, B) control inputs, "
-            "C) Position tracking errors, D) Attitude tracking errors",
-            title,
-        ),
-        fontsize=11,
-    )
+    fig, axs = _four_panels("Fig. 2. A) Normalized value of relative distances, B) control "
+                            "inputs, C) Position tracking errors, D) Attitude tracking errors",
+                            title)
 
     # A: d_a (paper) and the geometric mean; min separation for a physical reading
     ax = axs[0, 0]
@@ -202,16 +203,8 @@ def fig3_repulsion_euler(
     n = log.n_aircraft
     t = log.t
     cols = colors(n)
-    fig = Figure(figsize=(12.0, 8.5), layout="constrained")
-    axs = fig.subplots(2, 2)
-    fig.suptitle(
-        _title(
-            "Fig. 3. A) Repulsive forces between quadrotors, B) Roll angles, "
-            "C) Pitch angles, D) Yaw angles",
-            title,
-        ),
-        fontsize=11,
-    )
+    fig, axs = _four_panels("Fig. 3. A) Repulsive forces between quadrotors, B) Roll angles, "
+                            "C) Pitch angles, D) Yaw angles", title)
 
     # A: ||Omega_i^Re||; symlog keeps the exact zeros (inactive repulsion) visible as 0
     ax = axs[0, 0]
