@@ -6,11 +6,12 @@ services:
   zenoh-router:
     image: "eclipse/zenoh:1.10.2"
     hostname: zenoh-router
-    command: ["--config", "/etc/zenoh/router.json5"]
+    command: ["--config", "/run/secrets/quadswarm-zenoh-router.json5"]
     ports:
       - "7447:7447/tcp"
-    volumes:
-      - "./zenoh-router.json5:/etc/zenoh/router.json5:ro"
+    secrets:
+      - quadswarm-zenoh-router.json5
+      - quadswarm-zenoh-users
     restart: unless-stopped
   airframe-0:
     image: "quadswarm:latest"
@@ -21,7 +22,7 @@ services:
     command: ["airframe", "--instance", "0", "--scenario", "/scenarios/paper.toml", "--ground-host", "ground", "--bind-host", "0.0.0.0"]
     environment:
       QUADSWARM_REALTIME: "${QUADSWARM_REALTIME:-0}"
-      QUADSWARM_SIGNING_KEY: "${QUADSWARM_SIGNING_KEY:-}"
+      QUADSWARM_SIGNING_KEY_FILE: "${QUADSWARM_SIGNING_KEY_FILE:-/run/secrets/quadswarm-signing-key}"
     volumes:
       - "../scenarios:/scenarios:ro"
     healthcheck:
@@ -30,6 +31,8 @@ services:
       timeout: 5s
       retries: 3
       start_period: 120s
+    secrets:
+      - quadswarm-signing-key
     restart: on-failure
   airframe-1:
     image: "quadswarm:latest"
@@ -40,7 +43,7 @@ services:
     command: ["airframe", "--instance", "1", "--scenario", "/scenarios/paper.toml", "--ground-host", "ground", "--bind-host", "0.0.0.0"]
     environment:
       QUADSWARM_REALTIME: "${QUADSWARM_REALTIME:-0}"
-      QUADSWARM_SIGNING_KEY: "${QUADSWARM_SIGNING_KEY:-}"
+      QUADSWARM_SIGNING_KEY_FILE: "${QUADSWARM_SIGNING_KEY_FILE:-/run/secrets/quadswarm-signing-key}"
     volumes:
       - "../scenarios:/scenarios:ro"
     healthcheck:
@@ -49,6 +52,8 @@ services:
       timeout: 5s
       retries: 3
       start_period: 120s
+    secrets:
+      - quadswarm-signing-key
     restart: on-failure
   airframe-2:
     image: "quadswarm:latest"
@@ -59,7 +64,7 @@ services:
     command: ["airframe", "--instance", "2", "--scenario", "/scenarios/paper.toml", "--ground-host", "ground", "--bind-host", "0.0.0.0"]
     environment:
       QUADSWARM_REALTIME: "${QUADSWARM_REALTIME:-0}"
-      QUADSWARM_SIGNING_KEY: "${QUADSWARM_SIGNING_KEY:-}"
+      QUADSWARM_SIGNING_KEY_FILE: "${QUADSWARM_SIGNING_KEY_FILE:-/run/secrets/quadswarm-signing-key}"
     volumes:
       - "../scenarios:/scenarios:ro"
     healthcheck:
@@ -68,6 +73,8 @@ services:
       timeout: 5s
       retries: 3
       start_period: 120s
+    secrets:
+      - quadswarm-signing-key
     restart: on-failure
   airframe-3:
     image: "quadswarm:latest"
@@ -78,7 +85,7 @@ services:
     command: ["airframe", "--instance", "3", "--scenario", "/scenarios/paper.toml", "--ground-host", "ground", "--bind-host", "0.0.0.0"]
     environment:
       QUADSWARM_REALTIME: "${QUADSWARM_REALTIME:-0}"
-      QUADSWARM_SIGNING_KEY: "${QUADSWARM_SIGNING_KEY:-}"
+      QUADSWARM_SIGNING_KEY_FILE: "${QUADSWARM_SIGNING_KEY_FILE:-/run/secrets/quadswarm-signing-key}"
     volumes:
       - "../scenarios:/scenarios:ro"
     healthcheck:
@@ -87,6 +94,8 @@ services:
       timeout: 5s
       retries: 3
       start_period: 120s
+    secrets:
+      - quadswarm-signing-key
     restart: on-failure
   airframe-4:
     image: "quadswarm:latest"
@@ -97,7 +106,7 @@ services:
     command: ["airframe", "--instance", "4", "--scenario", "/scenarios/paper.toml", "--ground-host", "ground", "--bind-host", "0.0.0.0"]
     environment:
       QUADSWARM_REALTIME: "${QUADSWARM_REALTIME:-0}"
-      QUADSWARM_SIGNING_KEY: "${QUADSWARM_SIGNING_KEY:-}"
+      QUADSWARM_SIGNING_KEY_FILE: "${QUADSWARM_SIGNING_KEY_FILE:-/run/secrets/quadswarm-signing-key}"
     volumes:
       - "../scenarios:/scenarios:ro"
     healthcheck:
@@ -106,6 +115,8 @@ services:
       timeout: 5s
       retries: 3
       start_period: 120s
+    secrets:
+      - quadswarm-signing-key
     restart: on-failure
   airframe-5:
     image: "quadswarm:latest"
@@ -116,7 +127,7 @@ services:
     command: ["airframe", "--instance", "5", "--scenario", "/scenarios/paper.toml", "--ground-host", "ground", "--bind-host", "0.0.0.0"]
     environment:
       QUADSWARM_REALTIME: "${QUADSWARM_REALTIME:-0}"
-      QUADSWARM_SIGNING_KEY: "${QUADSWARM_SIGNING_KEY:-}"
+      QUADSWARM_SIGNING_KEY_FILE: "${QUADSWARM_SIGNING_KEY_FILE:-/run/secrets/quadswarm-signing-key}"
     volumes:
       - "../scenarios:/scenarios:ro"
     healthcheck:
@@ -125,6 +136,8 @@ services:
       timeout: 5s
       retries: 3
       start_period: 120s
+    secrets:
+      - quadswarm-signing-key
     restart: on-failure
   ground:
     image: "quadswarm:latest"
@@ -139,7 +152,8 @@ services:
       QUADSWARM_ZENOH_CONNECT: "${QUADSWARM_ZENOH_CONNECT:-tcp/zenoh-router:7447}"
       QUADSWARM_REALTIME: "${QUADSWARM_REALTIME:-0}"
       QUADSWARM_DURATION: "${QUADSWARM_DURATION:-}"
-      QUADSWARM_SIGNING_KEY: "${QUADSWARM_SIGNING_KEY:-}"
+      QUADSWARM_SIGNING_KEY_FILE: "${QUADSWARM_SIGNING_KEY_FILE:-/run/secrets/quadswarm-signing-key}"
+      QUADSWARM_ZENOH_CONFIG: "${QUADSWARM_ZENOH_CONFIG:-/run/secrets/quadswarm-zenoh-ground.json5}"
     ports:
       - "14540:14540/udp"
       - "14541:14541/udp"
@@ -165,6 +179,18 @@ services:
         condition: service_healthy
       airframe-5:
         condition: service_healthy
+    secrets:
+      - quadswarm-signing-key
+      - quadswarm-zenoh-ground.json5
     restart: "no"
 volumes:
   quadswarm-out: {}
+secrets:
+  quadswarm-signing-key:
+    file: ./secrets/quadswarm-signing-key
+  quadswarm-zenoh-users:
+    file: ./secrets/quadswarm-zenoh-users
+  quadswarm-zenoh-router.json5:
+    file: ./secrets/quadswarm-zenoh-router.json5
+  quadswarm-zenoh-ground.json5:
+    file: ./secrets/quadswarm-zenoh-ground.json5

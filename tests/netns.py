@@ -598,6 +598,8 @@ def _observe(argv: list[str]) -> int:
     ap.add_argument("--connect", required=True)
     ap.add_argument("--swarm", default="default")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--config", default=None,
+                    help="Zenoh JSON5 config (the deployment's observer credentials)")
     a = ap.parse_args(argv)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -635,7 +637,7 @@ def _observe(argv: list[str]) -> int:
         write_status({"recv": time.monotonic(), "alive": int(aid),
                       "kind": "put" if sample.kind == zenoh.SampleKind.PUT else "delete"})
 
-    conf = zenoh.Config()
+    conf = zenoh.Config.from_file(a.config) if a.config else zenoh.Config()
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps([a.connect]))
@@ -674,4 +676,5 @@ def _observe(argv: list[str]) -> int:
 if __name__ == "__main__":
     if len(sys.argv) >= 2 and sys.argv[1] == "observe":
         sys.exit(_observe(sys.argv[2:]))
-    sys.exit("usage: netns.py observe --connect ENDPOINT --out FILE [--swarm NAME]")
+    sys.exit("usage: netns.py observe --connect ENDPOINT --out FILE [--swarm NAME] "
+             "[--config FILE]")

@@ -9,6 +9,7 @@ import select
 import shutil
 import signal
 import socket
+import stat
 import subprocess
 import sys
 import time
@@ -25,8 +26,10 @@ from ground.ops.compose import (
     compose_yaml,
     zenoh_version,
 )
+from ground.ops.secrets import DEPLOYMENT_SECRETS
 
 SHIPPED = REPO_ROOT / "docker" / "compose.yaml"
+KEY_AT = "/run/secrets/quadswarm-signing-key"
 QUADSWARM = [sys.executable, "-m", "ground.cli"]
 
 
@@ -51,7 +54,23 @@ def test_out_elsewhere_points_mounts_and_build_at_the_repository(tmp_path: Path)
     rel_repo = os.path.relpath(REPO_ROOT, out.parent)
     assert f"      context: {rel_repo}\n" in text
     assert f'"{rel_repo}/scenarios:/scenarios:ro"' in text
+    # the deployment's secrets, generated next to the compose file, private
+    assert "    file: ./secrets/quadswarm-signing-key\n" in text
+    sdir = out.parent / "secrets"
+    assert stat.S_IMODE(sdir.stat().st_mode) == 0o700
+    assert sorted(p.name for p in sdir.iterdir()) == sorted(DEPLOYMENT_SECRETS)
+    assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in sdir.iterdir())
+    key = (sdir / "quadswarm-signing-key").read_bytes()
+    assert len(key) == 32
+    # regenerating keeps them (a running deployment keeps its credentials)
+    assert cli.main(["compose", "--scenario", "paper", "--out", str(out)]) == 0
+    assert (sdir / "quadswarm-signing-key").read_bytes() == key
+    # --auth off: the shipped router config, no secrets
+    off = tmp_path / "off" / "compose.yaml"
+    assert cli.main(["compose", "--scenario", "paper", "--out", str(off), "--auth", "off"]) == 0
+    text = off.read_text()
     assert f'"{rel_repo}/docker/zenoh-router.json5:/etc/zenoh/router.json5:ro"' in text
+    assert "secrets" not in text.split("\n", 4)[-1] and not (off.parent / "secrets").exists()
 
 
 def _by_name(services) -> dict:
@@ -68,9 +87,11 @@ def test_services_for_any_n(scenario: str, n: int, arg: str) -> None:
     s = _by_name(svc)
     r = s["zenoh-router"]
     assert r.image == f"eclipse/zenoh:{zenoh_version()}" and not r.build
-    assert r.command == ("--config", "/etc/zenoh/router.json5")
-    assert r.local_command == ("router", "--config", "/etc/zenoh/router.json5")
-    assert r.volumes == ("./zenoh-router.json5:/etc/zenoh/router.json5:ro",)
+    rc = "/run/secrets/quadswarm-zenoh-router.json5"
+    assert r.command == ("--config", rc)
+    assert r.local_command == ("router", "--config", rc)
+    assert r.volumes == ()
+    assert r.secrets == ("quadswarm-zenoh-router.json5", "quadswarm-zenoh-users")
     assert r.ports == ("7447:7447/tcp",)
     # PX4's ports for instances 0-9, the swarm scheme above (protocol.ports)
     local = [14580 + i if i <= 9 else 25000 + i for i in range(n)]
@@ -84,7 +105,9 @@ def test_services_for_any_n(scenario: str, n: int, arg: str) -> None:
         assert a.healthcheck == ("health", "--port", str(local[i]), "--timeout", "3")
         assert a.restart == "on-failure"
         assert a.volumes == ("../scenarios:/scenarios:ro",)
-        assert a.environment == {"QUADSWARM_REALTIME": "0", "QUADSWARM_SIGNING_KEY": ""}
+        assert a.environment == {"QUADSWARM_REALTIME": "0",
+                                 "QUADSWARM_SIGNING_KEY_FILE": KEY_AT}
+        assert a.secrets == ("quadswarm-signing-key",)
     g = s["ground"]
     assert g.command == ("ground", "--scenario", arg, "--bind", "0.0.0.0", "--out", "/out")
     assert g.ports == tuple(f"{p}:{p}/udp" for p in remote)
@@ -94,6 +117,18 @@ def test_services_for_any_n(scenario: str, n: int, arg: str) -> None:
     assert g.environment["QUADSWARM_ZENOH_MODE"] == "client"
     assert g.environment["QUADSWARM_ZENOH_CONNECT"] == "tcp/zenoh-router:7447"
     assert g.environment["QUADSWARM_SWARM"] == "default"
+    assert g.environment["QUADSWARM_SIGNING_KEY_FILE"] == KEY_AT
+    assert g.environment["QUADSWARM_ZENOH_CONFIG"] == "/run/secrets/quadswarm-zenoh-ground.json5"
+    assert g.secrets == ("quadswarm-signing-key", "quadswarm-zenoh-ground.json5")
+    # --auth off: unsigned unless the operator passes a key at `up` time, the shipped router
+    # config
+    s = _by_name(compose_services(scenario, auth=False))
+    assert s["zenoh-router"].volumes == ("./zenoh-router.json5:/etc/zenoh/router.json5:ro",)
+    assert s["zenoh-router"].command == ("--config", "/etc/zenoh/router.json5")
+    assert s["airframe-0"].environment == {"QUADSWARM_REALTIME": "0",
+                                           "QUADSWARM_SIGNING_KEY": ""}
+    assert not any(x.secrets for x in s.values())
+    assert "QUADSWARM_ZENOH_CONFIG" not in s["ground"].environment
 
 
 def test_generator_options_base_port_key_realtime_paths() -> None:
@@ -108,9 +143,13 @@ def test_generator_options_base_port_key_realtime_paths() -> None:
                               "QUADSWARM_SIGNING_KEY_FILE": "/run/secrets/quadswarm-signing-key"}
     assert "/etc/qs/key:/run/secrets/quadswarm-signing-key:ro" in a1.volumes
     assert "../scenarios:/srv/scen:ro" in a1.volumes
+    assert a1.secrets == ()  # the operator's key replaces the generated one
     g = s["ground"]
     assert g.ports == ("30000:30000/udp", "30001:30001/udp", "30002:30002/udp")
     assert g.environment["QUADSWARM_SWARM"] == "alpha"
+    assert s["zenoh-router"].local_command == ("router", "--config",
+                                               "/run/secrets/quadswarm-zenoh-router.json5")
+    s = _by_name(compose_services("sphere-3", router_config="/srv/router.json5", auth=False))
     assert s["zenoh-router"].local_command == ("router", "--config", "/srv/router.json5")
     assert _by_name(compose_services("sphere-3", out_path="/tmp/o"))["ground"].command[-2:] == (
         "--out", "/tmp/o")
@@ -176,8 +215,10 @@ def test_docker_compose_config_of_the_shipped_file() -> None:
     assert sorted(sv) == sorted(["zenoh-router", "ground", *(f"airframe-{i}" for i in range(6))])
     r = sv["zenoh-router"]
     assert r["image"] == f"eclipse/zenoh:{zenoh_version()}"
-    assert r["command"] == ["--config", "/etc/zenoh/router.json5"]
-    assert r["volumes"] == [f"{ROUTER_CONFIG_FILE}:/etc/zenoh/router.json5:ro"]
+    assert r["command"] == ["--config", "/run/secrets/quadswarm-zenoh-router.json5"]
+    assert "volumes" not in r
+    assert [x["source"] if isinstance(x, dict) else x for x in r["secrets"]] == [
+        "quadswarm-zenoh-router.json5", "quadswarm-zenoh-users"]
     assert r["ports"] == [{"protocol": "tcp", "published": 7447, "target": 7447}]
     scen = f"{REPO_ROOT / 'scenarios'}:/scenarios:ro"
     for i in range(6):
@@ -191,7 +232,8 @@ def test_docker_compose_config_of_the_shipped_file() -> None:
                                             str(14580 + i), "--timeout", "3"]
         assert a["restart"] == "on-failure"
         assert a["volumes"] == [scen]
-        assert a["environment"] == {"QUADSWARM_REALTIME": "0", "QUADSWARM_SIGNING_KEY": ""}
+        assert a["environment"] == {"QUADSWARM_REALTIME": "0",
+                                    "QUADSWARM_SIGNING_KEY_FILE": KEY_AT}
         assert "ports" not in a  # only the ground service is reached from outside
     g = sv["ground"]
     assert g["command"] == ["ground", "--scenario", "/scenarios/paper.toml", "--bind",
@@ -205,8 +247,12 @@ def test_docker_compose_config_of_the_shipped_file() -> None:
     assert g["environment"] == {"QUADSWARM_SWARM": "default", "QUADSWARM_ZENOH_MODE": "client",
                                 "QUADSWARM_ZENOH_CONNECT": "tcp/zenoh-router:7447",
                                 "QUADSWARM_REALTIME": "0", "QUADSWARM_DURATION": "",
-                                "QUADSWARM_SIGNING_KEY": ""}
+                                "QUADSWARM_SIGNING_KEY_FILE": KEY_AT,
+                                "QUADSWARM_ZENOH_CONFIG":
+                                    "/run/secrets/quadswarm-zenoh-ground.json5"}
     assert c["volumes"] == {"quadswarm-out": {}}
+    assert {k: Path(v["file"]).name for k, v in c["secrets"].items()} == {
+        k: k for k in DEPLOYMENT_SECRETS if k != "quadswarm-zenoh-observer.json5"}
 
 
 @pytest.mark.system

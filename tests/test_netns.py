@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import netns  # noqa: E402  (tests/ is not a package)
 
 from ground.ops.compose import ROUTER_CONFIG_FILE, compose_services  # noqa: E402
+from ground.ops.secrets import write_deployment_secrets  # noqa: E402
 from ground.output.log import Log  # noqa: E402
 from ground.scenario.loader import load_scenario  # noqa: E402
 from ground.sim.fixed_step import run_fixed_step  # noqa: E402
@@ -69,6 +70,10 @@ class Swarm:
         self.net = net
         self.tmp = tmp
         self.realtime = realtime
+        # the deployment's secrets (compose: docker/secrets/, mounted at /run/secrets), at
+        # a host path every namespace sees
+        self.secrets = tmp / "secrets"
+        write_deployment_secrets(self.secrets, N, secrets_path=str(self.secrets))
         self.services = self.compose(tmp / "out")
         assert sorted(self.services) == sorted(
             ["zenoh-router", *(f"airframe-{i}" for i in range(N)), "ground"])
@@ -80,7 +85,7 @@ class Swarm:
         directory at host paths instead of the containers' mounts."""
         svc = compose_services(SCENARIO, scenario_path=str(SCENARIO.parent),
                                router_config=str(ROUTER_CONFIG_FILE), out_path=str(out),
-                               realtime=self.realtime)
+                               realtime=self.realtime, secrets_path=str(self.secrets))
         return {s.name: s for s in svc}
 
     def env(self, name: str) -> dict[str, str]:
@@ -94,7 +99,8 @@ class Swarm:
         connect = g.environment["QUADSWARM_ZENOH_CONNECT"]
         obs = self.net.spawn("observer", [*OBSERVER, "--connect", connect, "--swarm",
                                           g.environment["QUADSWARM_SWARM"],
-                                          "--out", str(self.obs_file)])
+                                          "--out", str(self.obs_file), "--config",
+                                          str(self.secrets / "quadswarm-zenoh-observer.json5")])
         self.procs["observer"] = obs
         try:
             obs.wait_for("quadswarm-observer ready", 90)

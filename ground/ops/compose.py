@@ -2,6 +2,7 @@
 
     quadswarm compose --scenario paper [--out docker/compose.yaml] [--swarm NAME]
                       [--image NAME] [--base-port B] [--realtime] [--signing-key-file F]
+                      [--auth on|off]
 
 One service per process of the distributed swarm (the same processes ``quadswarm run``
 starts on one host):
@@ -19,6 +20,16 @@ starts on one host):
     on 14540..14540+N-1/udp (published, so airframes or real vehicles on other hosts can
     reach it), outputs in the named volume ``quadswarm-out`` at ``/out``; it starts when the
     router is up and every airframe is healthy.
+
+Authenticated by default (docs/security.md): the deployment's secrets are generated next to
+the compose file, in ``secrets/`` (``docker/secrets/`` for the shipped file; mode 0600,
+gitignored; kept when the file is regenerated, delete them to rotate;
+:func:`ground.ops.secrets.write_deployment_secrets`) and handed to the services as compose
+``secrets:`` (mounted at ``/run/secrets/NAME``): the MAVLink signing key to every quadswarm
+service, the router's Zenoh config (user/password dictionary, access rules) to the router,
+the ground's Zenoh credentials to the ground. ``--auth off`` generates the unauthenticated
+deployment (router on ``docker/zenoh-router.json5``, signing only with
+``QUADSWARM_SIGNING_KEY`` / ``--signing-key-file``).
 
 Operator settings read at ``docker compose up`` time are ``QUADSWARM_*`` environment
 variables, interpolated as ``${QUADSWARM_SWARM:-default}`` (the CLI reads the very same
@@ -41,6 +52,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ground.ops.secrets import DEPLOYMENT_SECRETS, SIGNING_KEY_NAME, ZENOH_USERS_NAME
 from protocol import ports
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -57,6 +69,15 @@ SCENARIO_MOUNT = "/scenarios"
 ROUTER_CONFIG_MOUNT = "/etc/zenoh/router.json5"
 SIGNING_KEY_MOUNT = "/run/secrets/quadswarm-signing-key"
 OUT_MOUNT = "/out"
+#: where compose mounts secrets in a container
+SECRETS_MOUNT = "/run/secrets"
+#: the secrets' directory relative to the compose file (``docker/secrets`` when shipped)
+SECRETS_DIR = "./secrets"
+#: the uid/gid of the quadswarm image's user (docker/Dockerfile): compose bind-mounts secret
+#: files with their host owner and mode, so a root-generated 0600 file is given to it
+IMAGE_UID = 1000
+ROUTER_CONFIG_SECRET = "quadswarm-zenoh-router.json5"
+GROUND_ZENOH_SECRET = "quadswarm-zenoh-ground.json5"
 
 #: healthcheck timing: the first start may compile the numba kernels (~30 s on 2 cores); a
 #: probe costs ~0.2 s of CPU (interpreter start), so six probes every 10 s take ~7 % of two
@@ -100,6 +121,7 @@ class Service:
     healthcheck: tuple[str, ...] = ()
     depends_on: tuple[tuple[str, str], ...] = ()
     restart: str = "no"
+    secrets: tuple[str, ...] = ()  # compose secrets (names; mounted at /run/secrets/NAME)
 
 
 def _scenario_arg(scenario_file: str | Path, scenario_path: str) -> tuple[str, int]:
@@ -120,7 +142,8 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
                      router_config_host: str = "./zenoh-router.json5",
                      base_port: int | None = None, realtime: bool = False,
                      signing_key_file: str | None = None,
-                     zenoh_port: int = ZENOH_PORT, out_path: str = OUT_MOUNT) -> list[Service]:
+                     zenoh_port: int = ZENOH_PORT, out_path: str = OUT_MOUNT,
+                     auth: bool = True, secrets_path: str = SECRETS_MOUNT) -> list[Service]:
     """The services of the swarm of ``scenario_file`` (a name or TOML path; N = its aircraft).
 
     ``scenario_path`` is the directory the services see the scenario file in (the compose
@@ -129,6 +152,10 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
     ``router_config`` the router config's path as the router sees it. ``signing_key_file``
     (host path) is mounted read-only and given to every quadswarm service. ``out_path`` is
     the ground service's output directory (the output volume's mount point).
+    ``auth``: the deployment's generated secrets (module docstring) as the services see
+    them under ``secrets_path`` (a host directory to run the commands without containers);
+    then ``router_config`` is unused (the router's config is a secret) and an operator's
+    ``signing_key_file`` still replaces the generated key.
     """
     scenario_arg, n = _scenario_arg(scenario_file, scenario_path)
     plan = ports.PortPlan(base_port=base_port)
@@ -136,21 +163,29 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
     bp = ("--base-port", str(base_port)) if base_port is not None else ()
     key_env: dict[str, str]
     key_vol: tuple[str, ...] = ()
+    key_sec: tuple[str, ...] = ()
+    sp = secrets_path.rstrip("/")
     if signing_key_file:
         key_env = {"QUADSWARM_SIGNING_KEY_FILE": SIGNING_KEY_MOUNT}
         key_vol = (f"{signing_key_file}:{SIGNING_KEY_MOUNT}:ro",)
+    elif auth:
+        key_env = {"QUADSWARM_SIGNING_KEY_FILE": f"{sp}/{SIGNING_KEY_NAME}"}
+        key_sec = (SIGNING_KEY_NAME,)
     else:  # unsigned unless the operator passes a key (hex/base64) at `up` time
         key_env = {"QUADSWARM_SIGNING_KEY": ""}
     rt = {"QUADSWARM_REALTIME": "1" if realtime else "0"}
     scen_vol = (f"{scenario_dir_host}:{scenario_path}:ro",)
 
+    if auth:
+        router_config = f"{sp}/{ROUTER_CONFIG_SECRET}"
     router = Service(
         name=ROUTER, image=zenoh_image, entrypoint="zenohd", build=False, hostname=ROUTER,
         command=("--config", router_config),
         local_command=("router", "--config", router_config),
         ports=(f"{zenoh_port}:{zenoh_port}/tcp",),
-        volumes=(f"{router_config_host}:{router_config}:ro",),
+        volumes=() if auth else (f"{router_config_host}:{router_config}:ro",),
         restart="unless-stopped",
+        secrets=(ROUTER_CONFIG_SECRET, ZENOH_USERS_NAME) if auth else (),
     )
     out = [router]
     for i in range(n):
@@ -162,18 +197,21 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
             environment={**rt, **key_env}, volumes=scen_vol + key_vol,
             healthcheck=("health", "--port", str(plan.offboard_local(i)),
                          "--timeout", f"{HEALTH_PROBE_TIMEOUT_S:g}"),
-            restart="on-failure",
+            restart="on-failure", secrets=key_sec,
         ))
     gcmd = ("ground", "--scenario", scenario_arg, "--bind", "0.0.0.0", "--out", out_path, *bp)
     out.append(Service(
         name=GROUND, image=image, hostname=GROUND, command=gcmd, local_command=gcmd,
         environment={"QUADSWARM_SWARM": swarm, "QUADSWARM_ZENOH_MODE": "client",
                      "QUADSWARM_ZENOH_CONNECT": f"tcp/{ROUTER}:{zenoh_port}",
-                     **rt, "QUADSWARM_DURATION": "", **key_env},
+                     **rt, "QUADSWARM_DURATION": "", **key_env,
+                     **({"QUADSWARM_ZENOH_CONFIG": f"{sp}/{GROUND_ZENOH_SECRET}"}
+                        if auth else {})},
         ports=tuple(f"{p}:{p}/udp" for p in (plan.offboard_remote(i) for i in range(n))),
         volumes=scen_vol + key_vol + (f"{OUT_VOLUME}:{out_path}",),
         depends_on=((ROUTER, "service_started"),
                     *((f"airframe-{i}", "service_healthy") for i in range(n))),
+        secrets=key_sec + ((GROUND_ZENOH_SECRET,) if auth else ()),
     ))
     return out
 
@@ -197,11 +235,13 @@ def _flow(items: tuple[str, ...] | list[str]) -> str:
 
 
 def compose_yaml(services: list[Service], *, header: str = "quadswarm compose --scenario paper",
-                 build_context: str = "..", dockerfile: str = "docker/Dockerfile") -> str:
+                 build_context: str = "..", dockerfile: str = "docker/Dockerfile",
+                 secrets_dir: str = SECRETS_DIR) -> str:
     """The compose file of ``services``: stable order, two-space indent, no anchors.
 
     ``header`` is the command that generated it (named in the do-not-edit comment);
-    ``build_context`` / ``dockerfile`` locate the repository relative to the compose file.
+    ``build_context`` / ``dockerfile`` locate the repository relative to the compose file;
+    ``secrets_dir`` the directory of the secrets' files (relative to it).
     """
     lines = [
         f"# Generated by `{header}`.",
@@ -247,10 +287,18 @@ def compose_yaml(services: list[Service], *, header: str = "quadswarm compose --
             lines.append("    depends_on:")
             for dep, cond in s.depends_on:
                 lines += [f"      {dep}:", f"        condition: {cond}"]
+        if s.secrets:
+            lines.append("    secrets:")
+            lines += [f"      - {_q(x)}" for x in s.secrets]
         lines.append(f"    restart: {_q(s.restart)}")
     if named_volumes:
         lines.append("volumes:")
         lines += [f"  {v}: {{}}" for v in named_volumes]
+    used = [x for x in DEPLOYMENT_SECRETS if any(x in s.secrets for s in services)]
+    if used:
+        lines.append("secrets:")
+        for x in used:
+            lines += [f"  {_q(x)}:", f"    file: {_q(secrets_dir.rstrip('/') + '/' + x)}"]
     return "\n".join(lines) + "\n"
 
 
@@ -272,6 +320,12 @@ def add_compose_arguments(p: argparse.ArgumentParser) -> None:
                    help="default of QUADSWARM_REALTIME: wall-clock pacing, no lockstep")
     p.add_argument("--signing-key-file", default=None, metavar="HOST_PATH",
                    help="mount this key read-only and sign every MAVLink link")
+    p.add_argument("--auth", choices=["on", "off"], default="on",
+                   help="generate the deployment's secrets (signing key, Zenoh users and "
+                        "access rules) in secrets/ next to the compose file (default on)")
+    p.add_argument("--secrets-path", default=SECRETS_MOUNT, metavar="DIR",
+                   help="where the processes see the secrets (default /run/secrets, compose's "
+                        "mount point; a host directory for processes run without Docker)")
     p.add_argument("--scenario-dir", default=None, metavar="HOST_DIR",
                    help="mount source of /scenarios (default: the scenario's directory, "
                         "relative to the output file's directory, or docker/ for stdout)")
@@ -284,11 +338,14 @@ def _header(args: argparse.Namespace) -> str:
                                  ("--zenoh-image", args.zenoh_image, None),
                                  ("--base-port", args.base_port, None),
                                  ("--signing-key-file", args.signing_key_file, None),
-                                 ("--scenario-dir", args.scenario_dir, None)):
+                                 ("--scenario-dir", args.scenario_dir, None),
+                                 ("--secrets-path", args.secrets_path, SECRETS_MOUNT)):
         if value != default:
             parts += [flag, str(value)]
     if args.realtime:
         parts.append("--realtime")
+    if args.auth == "off":
+        parts += ["--auth", "off"]
     return " ".join(parts)
 
 
@@ -308,9 +365,26 @@ def main_compose(args: argparse.Namespace) -> int:
                                 zenoh_image=args.zenoh_image, scenario_dir_host=scen_dir,
                                 router_config_host=_rel(ROUTER_CONFIG_FILE, base),
                                 base_port=args.base_port, realtime=args.realtime,
-                                signing_key_file=args.signing_key_file)
+                                signing_key_file=args.signing_key_file,
+                                auth=args.auth == "on", secrets_path=args.secrets_path)
     text = compose_yaml(services, header=_header(args), build_context=context,
                         dockerfile=os.path.relpath(DOCKER_DIR / "Dockerfile", REPO_ROOT))
+    if args.auth == "on":
+        from ground.ops.secrets import write_deployment_secrets
+
+        sdir = base / SECRETS_DIR
+        try:
+            written = write_deployment_secrets(sdir, len(services) - 2,
+                                               secrets_path=args.secrets_path)
+        except (FileExistsError, OSError) as exc:
+            print(f"quadswarm compose: secrets: {exc}", file=sys.stderr)
+            return 2
+        if written and os.geteuid() == 0:  # the image's user must read them (0600)
+            for f in (sdir, *written):
+                os.chown(f, IMAGE_UID, IMAGE_UID)
+        print(f"quadswarm compose: secrets in {sdir}: "
+              f"{'generated ' + str(len(written)) if written else 'kept (delete to rotate)'}",
+              file=sys.stderr)
     if args.out is None:
         sys.stdout.write(text)
     else:

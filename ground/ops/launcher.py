@@ -8,10 +8,20 @@ stops every process and says why; children die with the launcher (PR_SET_PDEATHS
 orphan survives even a ``kill -9`` of the launcher. Outputs are the ground service's
 (``log.csv``, ``figures/``, and ``summary.json`` written last, only for a completed run);
 the launcher adds the airframes' exit codes and its own reason to ``run.json``.
+
+Authenticated by default (docs/security.md): the launcher generates a MAVLink signing key
+and the Zenoh identities of the run (:func:`ground.ops.secrets.write_run_secrets`) in a
+private temporary directory (never the output directory), gives every child
+``--signing-key-file`` and the ground its Zenoh config (user/password, access rules), and
+removes the directory when the run ends, however it ends (but a ``kill -9`` of the
+launcher: the directory, mode 0700, then stays in the temporary directory).
+``signing="off"`` / ``zenoh_auth=False`` opt out; an operator's key file or Zenoh config
+replaces the generated one.
 """
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import json
 import math
@@ -22,6 +32,9 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from ground.ops.secrets import RunSecrets, write_run_secrets
+from protocol import ports
 
 PR_SET_PDEATHSIG = 1
 #: the ``quadswarm`` command of this interpreter
@@ -66,7 +79,9 @@ class Launcher:
                  zenoh_listen: str | None = None, timeout_s: float | None = None,
                  extra_ground: list[str] | None = None,
                  extra_airframe: list[str] | None = None,
-                 spin_us: float = DEFAULT_SPIN_US) -> None:
+                 spin_us: float = DEFAULT_SPIN_US, signing: bool = True,
+                 signing_key_file: str | None = None, zenoh_auth: bool = True,
+                 zenoh_config: str | None = None) -> None:
         self.scenario_arg = scenario_arg
         self.n = n_aircraft
         self.out_dir = Path(out_dir)
@@ -82,6 +97,11 @@ class Launcher:
         if not (math.isfinite(spin_us) and spin_us >= 0.0):
             raise ValueError(f"spin_us must be a finite number >= 0, got {spin_us}")
         self.spin_us = 0.0 if realtime else float(spin_us)
+        self.signing = signing
+        self.signing_key_file = signing_key_file
+        self.zenoh_auth = zenoh_auth and zenoh_config is None
+        self.zenoh_config = zenoh_config
+        self.secrets: RunSecrets | None = None
         self.children: dict[str, subprocess.Popen] = {}
         self.reason: str | None = None
 
@@ -89,17 +109,35 @@ class Launcher:
         out = open(log_path, "w") if log_path else subprocess.DEVNULL  # noqa: SIM115
         self.children[name] = subprocess.Popen(
             [*QUADSWARM, *args], stdout=out, stderr=subprocess.STDOUT if log_path
-            else None, stdin=subprocess.DEVNULL, env=child_environment(),
+            else None, stdin=subprocess.DEVNULL, env=self._env(),
             preexec_fn=_die_with_parent)
+
+    def _env(self) -> dict[str, str]:
+        """:func:`child_environment`, without any signing key when signing is off."""
+        env = child_environment()
+        if not self.signing:
+            env = {k: v for k, v in env.items() if not k.startswith("QUADSWARM_SIGNING_KEY")}
+        return env
 
     def start(self) -> None:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         logs = self.out_dir / "logs"
         logs.mkdir(exist_ok=True)
         bp = ["--base-port", str(self.base_port)] if self.base_port else []
+        # a caller that passes its own key in the extra arguments signs (fuzz benches)
+        caller_signs = "--signing-key-file" in self.extra_ground + self.extra_airframe
+        self.secrets = write_run_secrets(
+            signing=self.signing and self.signing_key_file is None and not caller_signs,
+            zenoh_auth=self.zenoh_auth,
+            ground_aircraft=tuple(ports.system_id(i) for i in range(self.n)))
+        atexit.register(self.secrets.remove)  # also when a caller never calls stop()
+        key = self.signing_key_file or self.secrets.signing_key_file
+        auth = ["--signing-key-file", str(key)] if self.signing and key else []
+        zconf = self.zenoh_config or self.secrets.ground_zenoh_config
+        zen = ["--zenoh-config", str(zconf)] if zconf else []
         for i in range(self.n):
             args = ["airframe", "--instance", str(i), "--scenario", self.scenario_arg,
-                    "--quiet", *bp, *self.extra_airframe]
+                    "--quiet", *bp, *auth, *self.extra_airframe]
             if self.realtime:
                 args.append("--realtime")
             elif self.spin_us:
@@ -107,7 +145,7 @@ class Launcher:
             self._spawn(f"airframe-{i}", args, logs / f"airframe-{i}.log")
         g = ["ground", "--scenario", self.scenario_arg, "--out", str(self.out_dir),
              "--swarm", self.swarm, "--zenoh-listen", self.zenoh_listen, "--bind", "127.0.0.1",
-             *bp, *self.extra_ground]
+             *bp, *auth, *zen, *self.extra_ground]
         if self.realtime:
             g.append("--realtime")
         elif self.spin_us:
@@ -120,7 +158,7 @@ class Launcher:
         self.children["ground"] = subprocess.Popen(
             [*QUADSWARM, *g], stdin=subprocess.DEVNULL,
             stdout=open(logs / "ground.out", "w"),  # noqa: SIM115
-            env=child_environment(), preexec_fn=_die_with_parent)
+            env=self._env(), preexec_fn=_die_with_parent)
 
     def wait(self) -> int:
         deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
@@ -144,6 +182,8 @@ class Launcher:
                 time.sleep(0.1)
         except KeyboardInterrupt:
             self.reason = "interrupted (Ctrl-C)"
+        except _Terminated:
+            self.reason = "terminated (SIGTERM)"
         finally:
             self.stop()
         return 0 if self.reason is None else 1
@@ -159,11 +199,16 @@ class Launcher:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+        if self.secrets is not None:  # every child is gone: nobody reads them any more
+            self.secrets.remove()
 
     def report(self) -> dict:
         rep = {"reason": self.reason, "completed": self.reason is None,
                "exit_codes": {n: p.returncode for n, p in self.children.items()},
-               "zenoh_endpoint": self.zenoh_listen, "spin_us": self.spin_us}
+               "zenoh_endpoint": self.zenoh_listen, "spin_us": self.spin_us,
+               "signing": bool(self.signing),
+               "zenoh_auth": "generated" if self.zenoh_auth else
+               ("operator config" if self.zenoh_config else "off")}
         tmp = self.out_dir / "run.json.partial"
         tmp.write_text(json.dumps(rep, indent=2) + "\n")
         os.replace(tmp, self.out_dir / "run.json")
@@ -174,28 +219,81 @@ class Launcher:
         return rep
 
 
+class _Terminated(Exception):
+    """SIGTERM to the launcher: stop the children and clean up like Ctrl-C."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    raise _Terminated
+
+
+def check_out_dir(out: Path) -> str | None:
+    """Why ``out`` cannot take the run's outputs (None: it can): made if missing, then a
+    file is created and removed in it, before any process starts."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".quadswarm-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        return f"--out {out}: not a writable directory ({exc.strerror or exc})"
+    return None
+
+
+def _fmt(value, spec: str) -> str:
+    """A summary number for the headline; stored non-finite values ("inf": one aircraft,
+    no pair) and missing ones print as they are."""
+    try:
+        return format(float(value), spec)
+    except (TypeError, ValueError):
+        return str(value)
+
+
 def main_run(args) -> int:
     from ground.scenario.loader import load_scenario
 
     scenario = load_scenario(args.scenario)
+    why = check_out_dir(Path(args.out))
+    if why:
+        print(f"quadswarm run: {why}", file=sys.stderr)
+        return 2
+    signing = getattr(args, "signing", "on") != "off"
     try:
         launcher = Launcher(args.scenario, scenario.n_aircraft, args.out,
                             realtime=args.realtime, duration=args.duration, quiet=args.quiet,
                             swarm=args.swarm, base_port=args.base_port, timeout_s=args.timeout,
-                            spin_us=DEFAULT_SPIN_US if args.spin_us is None else args.spin_us)
+                            spin_us=DEFAULT_SPIN_US if args.spin_us is None else args.spin_us,
+                            zenoh_listen=getattr(args, "zenoh_listen", None), signing=signing,
+                            signing_key_file=getattr(args, "signing_key_file", None),
+                            zenoh_auth=getattr(args, "zenoh_auth", "on") != "off",
+                            zenoh_config=getattr(args, "zenoh_config", None))
     except ValueError as exc:
         print(f"quadswarm run: {exc}", file=sys.stderr)
         return 2
-    launcher.start()
-    rc = launcher.wait()
+    old = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        try:
+            launcher.start()
+        except (_Terminated, KeyboardInterrupt):
+            launcher.reason = "stopped while starting"
+            launcher.stop()
+            rc = 1
+        except BaseException:
+            launcher.stop()
+            raise
+        else:
+            rc = launcher.wait()
+    finally:
+        signal.signal(signal.SIGTERM, old)
     rep = launcher.report()
     if rc:
         print(f"quadswarm run: stopped: {rep['reason']}", file=sys.stderr)
         return rc
     summary = json.loads((Path(args.out) / "summary.json").read_text())
+    errs = summary.get("final_position_error_m") or [float("nan")]
     print(f"quadswarm run: {scenario.name} [{summary.get('mode')}] completed in "
-          f"{summary.get('wall_time_s', 0):.1f} s wall: collision={summary.get('collision')}, "
-          f"min separation {summary.get('min_separation_m', float('nan')):.3f} m, max final "
-          f"position error {max(summary.get('final_position_error_m', [float('nan')])):.3g} m; "
-          f"outputs in {args.out}")
+          f"{_fmt(summary.get('wall_time_s', 0), '.1f')} s wall: "
+          f"collision={summary.get('collision')}, min separation "
+          f"{_fmt(summary.get('min_separation_m', float('nan')), '.3f')} m, max final "
+          f"position error {_fmt(max(errs), '.3g')} m; outputs in {args.out}")
     return 0
