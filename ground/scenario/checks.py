@@ -14,9 +14,11 @@ from ground.control.params import CONTROLLERS
 from ground.scenario.model import (
     EXACT_METHODS,
     IMPLICIT_METHODS,
+    MAX_AIRCRAFT,
     QUAT_TOL,
     Scenario,
     ScenarioError,
+    aircraft_cap_reason,
 )
 from ground.scenario.references import SwarmReference
 from ground.scenario.trajectories import sup_vertical_acceleration
@@ -56,6 +58,22 @@ def exact_method_problem(method: str) -> str | None:
 
 def _fmt(x: float) -> str:
     return f"{x:.6g}"
+
+
+def run_duration_s(s: Scenario, duration_s: float | None) -> float:
+    """The simulated seconds of a run: ``duration_s`` (a caller's override) or the
+    scenario's; finite, > 0 and at least one control period, else ``ScenarioError``."""
+    T = s.duration_s if duration_s is None else duration_s
+    try:
+        T = float(T)
+    except (TypeError, ValueError):
+        raise ScenarioError(s.source, "duration_s", f"must be a number, got {T!r}") from None
+    if not (math.isfinite(T) and T > 0):
+        raise ScenarioError(s.source, "duration_s", f"must be finite and > 0, got {_fmt(T)}")
+    if T * s.control_rate_hz < 1.0 - 1e-9:
+        raise ScenarioError(s.source, "duration_s", f"{_fmt(T)} s is shorter than one "
+                            f"control period (1/{_fmt(s.control_rate_hz)} Hz)")
+    return T
 
 
 def check_scenario(s: Scenario) -> None:
@@ -98,6 +116,8 @@ def check_scenario(s: Scenario) -> None:
         )
     if n < 1:
         raise E(f, "aircraft", "need at least one aircraft")
+    if n > MAX_AIRCRAFT:
+        raise E(f, "aircraft", aircraft_cap_reason(n))
     if len(s.airframes) != n or ref.n_aircraft != n:
         raise E(
             f,

@@ -8,7 +8,16 @@ import math
 import numpy as np
 
 from ground.scenario.checks import check_scenario
-from ground.scenario.model import REPO_ROOT, InitialState, Scenario, read_only
+from ground.scenario.model import (
+    MAX_AIRCRAFT,
+    MIN_SPHERE_AIRCRAFT,
+    REPO_ROOT,
+    InitialState,
+    Scenario,
+    ScenarioError,
+    aircraft_cap_reason,
+    read_only,
+)
 from ground.scenario.references import SwarmReference
 from ground.scenario.trajectories import Helix, Hold, Piecewise
 from ground.scenario.yaw import ConstantYaw
@@ -34,8 +43,12 @@ def generate_sphere_scenario(n: int, *, base: Scenario | None = None) -> Scenari
     Attitudes follow the paper's ``[4, -4, 1] pi / (6 i)``. Airframe, gains and rates come
     from ``base`` (default: the ``paper`` scenario).
     """
-    if n < 2:
-        raise ValueError(f"generate_sphere_scenario needs n >= 2, got {n}")
+    name = f"sphere-{n}"
+    if n < MIN_SPHERE_AIRCRAFT:
+        raise ScenarioError(name, "N", f"a generated sphere needs {MIN_SPHERE_AIRCRAFT}.."
+                            f"{MAX_AIRCRAFT} aircraft, got {n} (one aircraft: use 'hover')")
+    if n > MAX_AIRCRAFT:  # refused before the O(N^2) spacing below
+        raise ScenarioError(name, "N", aircraft_cap_reason(n))
     if base is None:
         from ground.scenario.loader import load_scenario  # the loader names sphere-N here
 
@@ -63,7 +76,7 @@ def generate_sphere_scenario(n: int, *, base: Scenario | None = None) -> Scenari
     af = base.airframes[0]
     s = dataclasses.replace(
         base,
-        name=f"sphere-{n}",
+        name=name,
         source=None,
         airframes=tuple(af for _ in range(n)),
         initial=tuple(inits),

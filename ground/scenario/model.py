@@ -20,6 +20,22 @@ EXACT_METHODS = ("RK45", "RK23", "DOP853")
 IMPLICIT_METHODS = ("Radau", "BDF", "LSODA")
 REPO_ROOT = Path(__file__).resolve().parents[2]
 QUAT_TOL = 1e-6  # |q| tolerance of an initial quaternion
+#: most aircraft of a scenario: a distributed run starts one airframe process per aircraft
+#: (~174 MB resident each today: Python, numpy, numba and the compiled physics), so 128
+#: already need ~22 GB; the in-process modes' pairwise terms also grow as N^2
+MAX_AIRCRAFT = 128
+#: resident memory of one airframe process (measured, quadswarm airframe, lockstep hover)
+AIRFRAME_PROCESS_MB = 174
+#: fewest aircraft of a generated sphere (one aircraft has no antipode: use ``hover``)
+MIN_SPHERE_AIRCRAFT = 2
+
+
+def aircraft_cap_reason(n: int) -> str:
+    """Why ``n`` aircraft (> :data:`MAX_AIRCRAFT`) are refused, with the memory they need."""
+    gb = n * AIRFRAME_PROCESS_MB / 1000.0
+    return (f"{n} aircraft exceed the cap of {MAX_AIRCRAFT}: a distributed run starts one "
+            f"airframe process per aircraft, ~{AIRFRAME_PROCESS_MB} MB each, ~{gb:.3g} GB "
+            f"for {n}")
 
 
 class ScenarioError(ValueError):

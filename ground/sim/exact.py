@@ -20,6 +20,7 @@ import scipy.integrate
 
 from ground.control.exact import D_ATT_ERR, S1_ACTIVE, S1_CHI_MIN, S1_GUARD, lyapunov_V2
 from ground.output.log import log_columns
+from ground.scenario.checks import run_duration_s
 from ground.scenario.model import EXACT_METHODS
 from ground.sim.metrics import body_rate_norms, fold_step, new_stats, run_summary
 from ground.sim.model import Diagnostics, SimResult, SwarmModel
@@ -37,8 +38,8 @@ def run_exact(
     ``method``: one of :data:`ground.scenario.model.EXACT_METHODS` (default: the
     scenario's ``exact_method``).
     """
+    T = run_duration_s(scenario, duration_s)  # refused before any work
     model = SwarmModel(scenario, ideal=True)
-    T = float(scenario.duration_s if duration_s is None else duration_s)
     method = method or scenario.exact_method
     if method not in EXACT_METHODS:
         raise ValueError(f"exact method must be one of {EXACT_METHODS}, got {method!r}")

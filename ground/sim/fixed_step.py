@@ -30,6 +30,7 @@ from ground.control.flyable import FlyableGains
 from ground.control.params import ControlParams
 from ground.control.swarm import swarm_control
 from ground.output.log import log_columns
+from ground.scenario.checks import run_duration_s
 from ground.sim.metrics import (
     ST_CRASH,
     body_rate_norms,
@@ -178,8 +179,8 @@ def run_fixed_step(
     activations, the largest body rate, the first time the attitude error came under 5
     degrees, repulsion activity.
     """
+    T = run_duration_s(scenario, duration_s)  # refused before any work
     model = SwarmModel(scenario, ideal=ideal)
-    T = float(scenario.duration_s if duration_s is None else duration_s)
     ratio = int(round(scenario.physics_rate_hz / scenario.control_rate_hz))
     n_ctrl = int(round(T * scenario.control_rate_hz))
     out_every = max(1, int(round(scenario.control_rate_hz / scenario.output_rate_hz)))
