@@ -175,7 +175,7 @@ def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path, spin):
     assert json.loads((out / "run.json").read_text())["spin_us"] == want_spin
     for i in range(6):  # the airframes were given the same setting (their ready lines)
         ready = (out / "logs" / f"airframe-{i}.log").read_text()
-        assert f"lockstep=1 signing=0 sched=batch spin_us={want_spin:g}" in ready
+        assert f"lockstep=1 signing=1 sched=batch spin_us={want_spin:g}" in ready  # signed
     assert s["duration_s"] == pytest.approx(6.0)
     assert _compare_with_in_process(out) <= 0.01
     # the summary every mode carries (tests/test_sim_summary.py: exact and fixed step)

@@ -1,7 +1,9 @@
 """Writing a run's outputs: ``log.csv``, ``summary.json`` and ``figures/``.
 
 Every file is written under a temporary name and renamed when complete, and
-``summary.json`` is written last: a directory with a summary is a finished run.
+``summary.json`` is written last: a directory with a summary is a finished run (a run that
+did not finish writes ``summary.incomplete.json`` instead: ``ground.service.records``).
+:func:`check_writable` tells a command before any work that it cannot write its outputs.
 """
 
 from __future__ import annotations
@@ -14,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from ground.output.log import LogWriter, read_log
-from ground.output.plots import plot_all
 
 
 def _jsonable(x):
@@ -31,24 +32,43 @@ def _jsonable(x):
     return x
 
 
+def check_writable(out_dir: Path) -> str | None:
+    """None when ``out_dir`` exists or can be made and a file can be written in it, else
+    why not (for the command's error message)."""
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        return f"{out_dir}: not writable ({exc.strerror or exc})"
+    return None
+
+
 def write_summary(path: Path, summary: dict) -> None:
     tmp = path.with_suffix(".json.partial")
     tmp.write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
     os.replace(tmp, path)
 
 
-def write_outputs(result, out_dir: Path, *, plots: bool = True) -> dict[str, Path]:
-    """Write log, figures and (last) summary of a :class:`ground.sim.model.SimResult`."""
+def write_outputs(result, out_dir: Path, *, plots: bool = True,
+                  log_written: bool = False) -> dict[str, Path]:
+    """Write log, figures and (last) summary of a :class:`ground.sim.model.SimResult`
+    (``log_written``: ``log.csv`` is there already, streamed during the run)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     summary_path = out_dir / "summary.json"
     if summary_path.exists():
         summary_path.unlink()  # an old summary must not vouch for a new, unfinished run
     log_path = out_dir / "log.csv"
-    with LogWriter(log_path, result.columns) as w:
-        w.write_rows(result.rows)
+    if not log_written:
+        with LogWriter(log_path, result.columns) as w:
+            w.write_rows(result.rows)
     paths = {"log": log_path, "summary": summary_path}
     if plots:
+        from ground.output.plots import plot_all  # matplotlib: only when plotting
+
         log = read_log(log_path)
         figs = plot_all(
             log, out_dir / "figures",

@@ -2,8 +2,12 @@
 
 :class:`Agent` owns one :class:`protocol.link.MavlinkLink` (UDP ``14540 + I``, PX4's offboard
 port; ``protocol.ports``). It keeps only frames whose source system is its airframe (others
-are counted), learns the airframe's address from the first frame it hears (the link's
-default peer, replaced when the airframe moves), reads the airframe's physical parameters
+are counted), is pinned to the airframe's address from the first frame it hears (the link's
+default peer; with signing, the first authenticated frame): datagrams from any other
+address are dropped and counted, they never re-point it. In lockstep it takes only the
+telemetry of the step it waits for (``time_usec`` of the current step + the airframe's
+control period, or the current step's re-send); any other time is dropped and counted, so
+a forged ``time_usec = 1e15`` cannot end a run. It reads the airframe's physical parameters
 with the parameter protocol (the controller uses those, not the scenario's, so
 heterogeneous swarms work), takes ODOMETRY as its state (NED/FRD -> the paper's frames in
 ``protocol.frames``) and answers with HIL_ACTUATOR_CONTROLS. Message semantics:
@@ -45,6 +49,8 @@ class LinkStats:
     mavlink_ignored: int = 0  # checked frames from another system
     odometry_rx: int = 0
     odometry_skipped: int = 0  # real time: superseded by newer telemetry in the same read
+    wrong_address: int = 0  # datagrams from an address other than the pinned airframe's
+    odometry_out_of_step: int = 0  # lockstep: ODOMETRY of a step not waited for
     commands_tx: int = 0
     command_resends: int = 0
     airframe: dict[str, int] = field(default_factory=dict)  # its counters, read at the end
@@ -67,6 +73,7 @@ class Agent:
     scenario: Any  # ground.scenario: the fallbacks of QS_GRAVITY / QS_CTRL_RATE, the gains
     link: MavlinkLink
     controller_name: str
+    lockstep: bool = True  # take only the next step's telemetry (module docstring)
     aircraft_id: int = field(init=False)
     stats: LinkStats = field(default_factory=LinkStats)
     # the airframe's parameters and the controller built from them
@@ -127,14 +134,18 @@ class Agent:
             if got is None:
                 return out
             data, addr = got
+            pinned = link.default_peer
+            if pinned is not None and addr != pinned:
+                stats.wrong_address += 1  # never re-points the link (module docstring)
+                continue
             if fast:
                 odo = fast_odometry(data)  # the per-step message, without pymavlink
                 if odo is not None:
                     if odo.sysid != target:
                         stats.mavlink_ignored += 1
                         continue
-                    if addr != link.default_peer:
-                        link.set_default_peer(addr)
+                    if pinned is None:
+                        link.set_default_peer(pinned := addr)
                     stats.mavlink_rx += 1
                     out.append(odo)
                     continue
@@ -145,8 +156,8 @@ class Agent:
                 m = link.decode(frame)
                 if m is None:
                     continue
-                if addr != link.default_peer:
-                    link.set_default_peer(addr)
+                if pinned is None:  # checked (with signing: authenticated) frame
+                    link.set_default_peer(pinned := addr)
                 stats.mavlink_rx += 1
                 out.append(m)
 
@@ -214,6 +225,9 @@ class Agent:
             return False
         if m.time_usec < self.time_usec:
             return False
+        if self.lockstep and not self._in_step(m.time_usec):
+            self.stats.odometry_out_of_step += 1
+            return False
         self.t_rx = time.perf_counter()
         self.time_usec = m.time_usec
         self.time_s = m.time_usec * 1e-6
@@ -222,6 +236,14 @@ class Agent:
                                                 (m.rollspeed, m.pitchspeed, m.yawspeed))
         self.acc = self.jerk = None
         return True
+
+    def _in_step(self, time_usec: int) -> bool:
+        """Lockstep: ``time_usec`` is the step the agent waits for (the next one; the
+        first a whole number of control periods)."""
+        period = self.period_us
+        if self.time_usec < 0:
+            return period <= 0 or time_usec % period == 0
+        return time_usec == self.time_usec + period
 
     def controls_message(self, rotors: np.ndarray) -> bytes:
         """The HIL_ACTUATOR_CONTROLS frame of rotor thrusts (N) answering the current step

@@ -34,6 +34,12 @@ def add_ground_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", choices=["exact", "flyable"], default=None)
     p.add_argument("--signing-key-file", default=None)
     p.add_argument("--neighbour-timeout", type=float, default=0.5, metavar="S")
+    p.add_argument("--max-extrapolation", type=float, default=0.5, metavar="S",
+                   help="real time: a neighbour sample further than this from the agent's "
+                        "time is not used (the neighbour counts as departed until in step)")
+    p.add_argument("--step-timeout", type=float, default=10.0, metavar="S",
+                   help="lockstep: stop with an error naming the missing aircraft and round "
+                        "when a step waits this long (wall clock)")
     p.add_argument("--startup-timeout", type=float, default=STARTUP_TIMEOUT_S, metavar="S")
     p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
                    help="lockstep: busy-poll (yielding the CPU) this long for telemetry after "
@@ -43,16 +49,28 @@ def add_ground_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main_ground(args: argparse.Namespace) -> int:
+    from ground.output.write import check_writable
     from ground.scenario.loader import load_scenario
     from ground.service.service import GroundService
     from ground.service.startup import LinkError
 
     logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING,
                         format="%(asctime)s ground %(levelname)s %(message)s")
+    if args.out is not None:
+        why = check_writable(args.out)  # before any work
+        if why is not None:
+            print(f"quadswarm ground: --out {why}", file=sys.stderr)
+            return 2
     if not (math.isfinite(args.spin_us) and args.spin_us >= 0.0):
         print(f"quadswarm ground: --spin-us {args.spin_us}: need a finite number >= 0",
               file=sys.stderr)
         return 2
+    for flag, value in (("--step-timeout", args.step_timeout),
+                        ("--max-extrapolation", args.max_extrapolation)):
+        if not (math.isfinite(value) and value > 0.0):
+            print(f"quadswarm ground: {flag} {value}: need a finite number > 0",
+                  file=sys.stderr)
+            return 2
     scenario = load_scenario(args.scenario)
     instances = args.aircraft if args.aircraft else list(range(scenario.n_aircraft))
     bad = [i for i in instances if not 0 <= i < scenario.n_aircraft]
@@ -68,7 +86,9 @@ def main_ground(args: argparse.Namespace) -> int:
                         duration_s=args.duration, out_dir=args.out,
                         progress=False if args.quiet else None,
                         neighbour_timeout_s=args.neighbour_timeout, controller=args.controller,
-                        startup_timeout_s=args.startup_timeout, spin_us=args.spin_us)
+                        startup_timeout_s=args.startup_timeout, spin_us=args.spin_us,
+                        step_timeout_s=args.step_timeout,
+                        max_extrapolation_s=args.max_extrapolation)
     try:
         summary = svc.run()
     except LinkError as exc:
@@ -76,6 +96,8 @@ def main_ground(args: argparse.Namespace) -> int:
         return 3
     finally:
         svc.close()
+    if svc.stalled:
+        print(f"quadswarm ground: {svc.stalled}", file=sys.stderr)
     print(json.dumps({k: summary.get(k) for k in (
         "scenario", "mode", "completed", "stop_reason", "min_separation_m",
         "final_position_error_m", "command_latency_us", "wall_time_s")}, default=str))

@@ -7,21 +7,75 @@ computes that round for all of them, each from its own state and the samples in 
 table (bit for bit the per-agent passes). Samples are decoded straight into the step's
 table (``protocol.zenoh_schema.decode_fields``); all commands go out before the step's
 records are made.
+
+Defences (a sample on Zenoh is not trusted to be well-behaved):
+
+* one sample per (aircraft, step, round): a second sample that disagrees with the one
+  taken (different fields for the same aircraft, step and order) is dropped and counted
+  by aircraft (``conflicts``); a local agent's own samples go into the table as they are
+  published, so nobody else's can take their place;
+* pair activity (which derivative samples a round waits for and who publishes them) is
+  decided from the published order-1 samples of both aircraft of a pair, evaluated in one
+  canonical order (:func:`pair_active`), so both agents of a pair decide alike; the control
+  values themselves are computed as before;
+* step tables exist only for steps in ``[step, step + STEP_WINDOW]``; samples outside are
+  dropped and counted (memory and the per-step work bounded under a flood);
+* a watchdog (:meth:`Lockstep.check_stall`) stops a step that made no progress for
+  ``step_timeout_s`` with :class:`StallError` naming the missing aircraft and round.
 """
 
 from __future__ import annotations
 
+import logging
 import time
+from collections import Counter
 
 import numpy as np
 
-from ground.control.batch import BatchControl, normalised_controls, round_masks
+from ground.control.batch import BatchControl, normalised_controls
 from ground.service.agent import Agent
 from ground.service.bus import SwarmBus
 from ground.service.membership import Membership
 from ground.service.records import Records
 from ground.service.references import LocalReferences
-from protocol.zenoh_schema import PAYLOAD_FLOATS, PAYLOAD_POS
+from protocol.zenoh_schema import PAYLOAD_FLOATS, PAYLOAD_POS, PAYLOAD_VEL, decode_fields
+
+log = logging.getLogger("quadswarm.ground")
+
+#: steps ahead of the current one a sample may be for: a genuine agent of another process
+#: cannot finish step k without this process's step-k samples, so it is at most one ahead
+STEP_WINDOW = 8
+#: the default wall-clock time a lockstep step may wait without progress, s
+STEP_TIMEOUT_S = 10.0
+#: conflicting samples kept for the summary (the first ones; all are counted)
+MAX_CONFLICT_RECORDS = 32
+
+
+class StallError(RuntimeError):
+    """A lockstep step made no progress for the step timeout (the message names the
+    missing aircraft and round)."""
+
+
+def pair_active(table: np.ndarray, lo: np.ndarray, hi: np.ndarray, use: np.ndarray,
+                K: np.ndarray, vd: np.ndarray, b: float) -> np.ndarray:
+    """(n, N) bool: pair (i, j) in ``use`` near activity, chi_ij (26) < b (with a margin
+    for the last bits of the agents' own evaluations), from the order-1 samples of both
+    aircraft in ``table`` (N, 19). ``lo``/``hi`` (n, N): the table rows of each pair's
+    lower and higher id (:func:`pair_rows`): every pair is evaluated from its lower id's
+    side, so both agents of a pair get the same bits. ``vd``: the reference velocity (3,)."""
+    P, V = table[:, PAYLOAD_POS], table[:, PAYLOAD_VEL]
+    e = P[lo] - P[hi]
+    vi, vj = V[lo] - vd, V[hi] - vd
+    t = e * (K * e + (vi + 0.5 * vi ** 3) - (vj + 0.5 * vj ** 3))
+    chi = t[..., 0] + t[..., 1] + t[..., 2]  # one order, whatever the array's shape
+    return use & (chi < b + 1e-9 * (abs(b) + 1.0))
+
+
+def pair_rows(rows: np.ndarray, n_swarm: int) -> tuple[np.ndarray, np.ndarray]:
+    """The (lo, hi) table rows of :func:`pair_active` for local agents in table rows
+    ``rows`` and every aircraft of an ``n_swarm`` swarm."""
+    cols = np.arange(n_swarm)
+    return (np.minimum(rows[:, None], cols[None, :]), np.maximum(rows[:, None], cols[None, :]))
 
 
 class Lockstep:
@@ -31,7 +85,7 @@ class Lockstep:
 
     def __init__(self, agents: list[Agent], bus: SwarmBus, records: Records,
                  references: LocalReferences, members: Membership, *, duration_s: float,
-                 spin_s: float) -> None:
+                 spin_s: float, step_timeout_s: float = STEP_TIMEOUT_S) -> None:
         self.agents = agents
         self.bus = bus
         self.records = records
@@ -43,8 +97,17 @@ class Lockstep:
         self.duration_s = duration_s
         self.spin_s = spin_s
         self.spin_until = 0.0  # poll without blocking until then (perf_counter)
-        # step -> (samples' payload floats (N, 19) by aircraft id - 1, orders (N,))
-        self.tables: dict[int, tuple[np.ndarray, list[int]]] = {}
+        self.rows = np.array([a.aircraft_id - 1 for a in agents])  # the local agents' rows
+        self.pair_lo, self.pair_hi = pair_rows(self.rows, self.n)
+        # step -> (samples' payload floats (N, 19) by aircraft id - 1, orders (N,), the
+        # samples' floats as taken (N,), for the one-sample rule)
+        self.tables: dict[int, tuple[np.ndarray, list[int], list]] = {}
+        self.step_timeout_s = step_timeout_s
+        self.t_progress = time.monotonic()  # when the rounds last moved on
+        self.conflicts: Counter[int] = Counter()  # conflicting samples by aircraft id
+        self.conflict_records: list[dict] = []
+        self.out_of_window = 0  # samples for steps beyond the window, dropped
+        self.stale = 0  # samples of steps every local agent is done with
         self.batch: BatchControl | None = None
         self.round = 0
         self.step = -1
@@ -63,6 +126,7 @@ class Lockstep:
         self.batch = BatchControl([a.control for a in agents], self.n)
         self.f_max = np.array([a.f_max for a in agents])
         self.reversible = np.array([a.reversible for a in agents])
+        self.t_progress = time.monotonic()
 
     # -- arrivals -------------------------------------------------------------------------
     def on_telemetry(self, agent: Agent) -> None:
@@ -70,25 +134,87 @@ class Lockstep:
         agent.round = 1
         self.n_telemetry += 1
         self.spin_until = agent.t_rx + self.spin_s
-        self.bus.publish(agent.sample(1), agent.aircraft_id)
+        self._publish(agent, 1)
 
-    def on_fields(self, got: list[tuple]) -> None:
-        """Samples into the table of their step (the highest order counts)."""
+    def _publish(self, agent: Agent, order: int) -> None:
+        """Publish the agent's sample of ``order`` and take it into the table at once
+        (its echo through the session is then a duplicate)."""
+        payload = agent.sample(order)
+        self.bus.publish(payload, agent.aircraft_id)
+        self.on_fields([decode_fields(payload)], own=True)
+
+    def on_fields(self, got: list[tuple], own: bool = False) -> None:
+        """Samples into the table of their step, one per (aircraft, step, order)
+        (module docstring); the highest order's row counts. ``own``: samples of this
+        process's agents, which replace a conflicting sample taken before them."""
         n = self.n
         heard = self.members.heard
+        step = self.step
         for aid, seq, order, _flags, _t, floats in got:
-            heard(aid)
             k = aid - 1
-            if not 0 <= k < n or seq < self.step:
-                continue  # not of this swarm, or of a step every agent here is done with
+            if not 0 <= k < n:
+                continue  # not of this swarm
+            if seq < step:
+                self.stale += 1  # of a step every agent here is done with
+                continue
+            if seq > step + STEP_WINDOW:
+                self.out_of_window += 1
+                continue
             tab = self.tables.get(seq)
             if tab is None:
-                tab = self.tables[seq] = (np.zeros((n, PAYLOAD_FLOATS)), [0] * n)
-            T, have = tab
-            if order > have[k]:
-                T[k] = floats
-                T[k, 3 * order + 3:12] = 0.0  # derivatives not sent: never read (Remark 4.2)
-                have[k] = order
+                tab = self.tables[seq] = (np.zeros((n, PAYLOAD_FLOATS)), [0] * n, [None] * n)
+            T, have, taken = tab
+            had = have[k]
+            if had:
+                m = 3 * min(order, had) + 3  # the fields both samples carry
+                old = taken[k]
+                if floats[:m] != old[:m] or floats[12:] != old[12:]:
+                    self._conflict(aid, seq, order)
+                    if not own:
+                        continue
+                elif order <= had:
+                    continue  # the same sample again (e.g. the echo of our own)
+            T[k] = floats
+            T[k, 3 * order + 3:12] = 0.0  # derivatives not sent: never read (Remark 4.2)
+            have[k] = order
+            taken[k] = floats
+            heard(aid)  # only a sample taken brings a dropped aircraft back
+
+    def _conflict(self, aid: int, seq: int, order: int) -> None:
+        self.conflicts[aid] += 1
+        if len(self.conflict_records) < MAX_CONFLICT_RECORDS:
+            self.conflict_records.append({"aircraft": aid, "step": seq, "order": order})
+        if self.conflicts[aid] == 1:
+            log.warning("aircraft %d: a conflicting second sample for step %d, order %d "
+                        "dropped (two publishers of one aircraft?)", aid, seq, order)
+
+    def rejected(self) -> dict:
+        """The samples this round machine dropped (the summary's ``rejected``)."""
+        return {"zenoh_conflicting_samples": {str(a): c for a, c in
+                                              sorted(self.conflicts.items())},
+                "zenoh_conflicts": self.conflict_records,
+                "zenoh_out_of_window": self.out_of_window,
+                "zenoh_stale": self.stale}
+
+    # -- the watchdog ---------------------------------------------------------------------
+    def missing(self) -> str:
+        """What the current round waits for, in words."""
+        if self.round == 0:
+            late = [a.aircraft_id for a in self.agents
+                    if not (a.round == 1 and a.step == self.step + 1) and not a.done]
+            return f"telemetry of step {self.step + 1} from airframe(s) {late}"
+        tab = self.tables.get(self.step)
+        have = tab[1] if tab is not None else [0] * self.n
+        late = [j + 1 for j in self.need if have[j] < self.round]
+        return f"order-{self.round} samples of step {self.step} from aircraft {late}"
+
+    def check_stall(self, now: float) -> None:
+        """Raise :class:`StallError` when the rounds made no progress for the step timeout
+        (``now``: time.monotonic())."""
+        if now - self.t_progress > self.step_timeout_s:
+            raise StallError(f"lockstep stalled for {now - self.t_progress:.1f} s "
+                             f"(--step-timeout {self.step_timeout_s:g}): waiting for "
+                             f"{self.missing()}")
 
     # -- the rounds -----------------------------------------------------------------------
     def _begin_step(self) -> None:
@@ -114,26 +240,29 @@ class Lockstep:
                 self.round = 1
                 self.n_telemetry = 0
                 self._begin_step()
+                self.t_progress = time.monotonic()
             tab = self.tables.get(self.step)
             if tab is None:
                 return
-            T, have = tab
+            T, have, _ = tab
             bc = self.batch
             if self.round == 1:
                 if not all(have[j] >= 1 for j in self.need):
                     return
                 acc = bc.pass_acceleration(self.X, T, self.use, self.eta, self.psi)
                 # The derivative rounds: what some agent here reads, what some neighbour
-                # may read.
-                need, publish = round_masks(self.use, bc.chi, bc.b)
-                self.need = np.flatnonzero(need).tolist()
-                self.publish = publish.tolist()
+                # may read, decided from the samples both agents of a pair have.
+                active = pair_active(T, self.pair_lo, self.pair_hi, self.use, bc.params.K,
+                                     self.eta[0, 1], bc.b)
+                self.need = np.flatnonzero(active.any(axis=0)).tolist()
+                self.publish = active.any(axis=1).tolist()
                 for i, a in enumerate(agents):
                     a.acc = acc[i]
                     a.round = 2
                     if self.publish[i]:
-                        self.bus.publish(a.sample(2), a.aircraft_id)
+                        self._publish(a, 2)
                 self.round = 2
+                self.t_progress = time.monotonic()
             elif self.round == 2:
                 if not all(have[j] >= 2 for j in self.need):
                     return
@@ -142,8 +271,9 @@ class Lockstep:
                     a.jerk = jerk[i]
                     a.round = 3
                     if self.publish[i]:
-                        self.bus.publish(a.sample(3), a.aircraft_id)
+                        self._publish(a, 3)
                 self.round = 3
+                self.t_progress = time.monotonic()
             else:
                 if not all(have[j] >= 3 for j in self.need):
                     return
@@ -166,6 +296,7 @@ class Lockstep:
             latency.append(a.commanded(rotors[i], frames[i], t_sent[i], self.duration_s))
         self.spin_until = t_sent[-1] + self.spin_s
         self.round = 0
+        self.t_progress = time.monotonic()
         # The records wait until nothing else does (the first telemetry of the next step is
         # often in already); at the latest, before the next step's passes overwrite the
         # batch's work rows.
@@ -186,4 +317,5 @@ class Lockstep:
             del self.tables[k]
 
 
-__all__ = ["Lockstep"]
+__all__ = ["Lockstep", "StallError", "STEP_TIMEOUT_S", "STEP_WINDOW", "pair_active",
+           "pair_rows"]

@@ -27,6 +27,11 @@ class Membership:
         self.departures.append({"aircraft": aircraft_id, **record})
         self.dropped.add(aircraft_id)
 
+    def record(self, aircraft_id: int, **record) -> None:
+        """Record a departure without dropping the aircraft (its samples decide, e.g. a
+        real-time neighbour too far out of step to be extrapolated)."""
+        self.departures.append({"aircraft": aircraft_id, **record})
+
     def heard(self, aircraft_id: int) -> None:
         """A sample of ``aircraft_id`` arrived: a dropped aircraft came back."""
         if aircraft_id in self.dropped:

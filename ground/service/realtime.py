@@ -6,6 +6,12 @@ extrapolated to its own time with their derivatives, and publishes one order-3 s
 step (its acceleration and jerk from that computation). A neighbour whose samples stop for
 ``--neighbour-timeout`` (0.5 s, on the wall clock and in simulation time) is dropped from
 the neighbour set with a warning (:mod:`ground.service.membership`).
+
+Extrapolation is bounded: a neighbour sample more than ``--max-extrapolation`` (0.5 s)
+away from the agent's own time, ahead or behind, is not used; the neighbour counts as
+departed (recorded once, ``via: "out of step"``) until its samples are in step again. An
+airframe that was stopped for seconds thus rejoins only when its telemetry has caught up,
+never as a phantom extrapolated seconds ahead.
 """
 
 from __future__ import annotations
@@ -25,19 +31,28 @@ from sitl.model.state import POS, QUAT, RATE, VEL
 
 log = logging.getLogger("quadswarm.ground")
 
+#: the default bound of neighbour extrapolation, s (``--max-extrapolation``)
+MAX_EXTRAPOLATION_S = 0.5
+
 
 class RealTime:
     """The real-time controller of this process's agents (module docstring)."""
 
     def __init__(self, bus: SwarmBus, records: Records, references: LocalReferences,
-                 members: Membership, *, duration_s: float, neighbour_timeout_s: float) -> None:
+                 members: Membership, *, duration_s: float, neighbour_timeout_s: float,
+                 max_extrapolation_s: float = MAX_EXTRAPOLATION_S) -> None:
         self.bus = bus
         self.records = records
         self.references = references
         self.members = members
         self.duration_s = duration_s
         self.neighbour_timeout_s = neighbour_timeout_s
+        self.max_extrapolation_s = max_extrapolation_s
         self.latest: dict[int, tuple[StateSample, float]] = {}  # newest sample per id
+        # (agent, neighbour) pairs too far apart in time to use the neighbour's samples
+        self.out_of_step: set[tuple[int, int]] = set()
+        self.out_of_step_samples = 0  # neighbour samples not used for that (summary)
+        self.max_extrapolated_s = 0.0  # the furthest a used sample was aged, s (summary)
 
     def on_sample(self, s: StateSample) -> None:
         """The newest sample of each aircraft."""
@@ -63,6 +78,24 @@ class RealTime:
                                 "set", j, now - t_rx)
                     members.drop(j, wall_s=now, via="timeout", time_s=agent.time_s)
                 continue
+            lag = abs(agent.time_s - s.time_s)
+            if lag > self.max_extrapolation_s:
+                self.out_of_step_samples += 1
+                pair = (agent.aircraft_id, j)
+                if pair not in self.out_of_step:
+                    self.out_of_step.add(pair)
+                    log.warning("aircraft %d: neighbour %d out of step by %.2f s: not "
+                                "extrapolated, treated as departed until in step",
+                                agent.aircraft_id, j, agent.time_s - s.time_s)
+                    members.record(j, wall_s=now, via="out of step", time_s=agent.time_s,
+                                   seen_by=agent.aircraft_id, lag_s=agent.time_s - s.time_s)
+                continue
+            if (agent.aircraft_id, j) in self.out_of_step:
+                self.out_of_step.discard((agent.aircraft_id, j))
+                log.warning("aircraft %d: neighbour %d in step again: re-admitted",
+                            agent.aircraft_id, j)
+            if lag > self.max_extrapolated_s:
+                self.max_extrapolated_s = lag
             ids.append(j)
             samples.append(extrapolate(s, agent.time_s))
         return ids, samples
@@ -114,4 +147,4 @@ def extrapolate(s: StateSample, t: float) -> StateSample:
                        a + j * dt, j, 3, s.flags)
 
 
-__all__ = ["RealTime", "extrapolate"]
+__all__ = ["RealTime", "extrapolate", "MAX_EXTRAPOLATION_S"]

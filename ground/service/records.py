@@ -2,8 +2,12 @@
 
 Statistics (:class:`ground.sim.metrics.RunStats`) are pushed every step and folded in every
 few hundred; log rows are buffered per step until every aircraft's command of that step is
-in (a process that runs only some of the swarm's agents writes no log) and made after the
-run, off the lockstep's critical path. The summary is built as every other mode's
+in (a process that runs only some of the swarm's agents writes no log), then made and
+streamed to ``log.csv.partial`` about once a second (:meth:`Records.stream`, called off
+the lockstep's critical path), so a ground that dies keeps what was flown. A finished run
+renames it to ``log.csv`` and writes ``summary.json`` last; a run that did not finish
+(interrupted, stalled) keeps ``log.csv.partial`` and writes ``summary.incomplete.json``,
+never a summary that looks finished. The summary is built as every other mode's
 (:func:`ground.sim.metrics.run_summary`, the same keys), V2's increase taken between log
 rows, plus the distributed run's own keys.
 """
@@ -16,10 +20,13 @@ from pathlib import Path
 import numpy as np
 
 from ground.control.exact import D_ATT_ERR, S1_ACTIVE, S1_CHI_MIN, S1_GUARD
-from ground.output.log import log_columns
+from ground.output.log import LogWriter, log_columns
 from ground.service.agent import Agent
 from ground.sim.metrics import RunStats, run_summary, switch_steps
 from ground.sim.model import Diagnostics, SimResult, SwarmModel
+
+SUMMARY = "summary.json"
+INCOMPLETE_SUMMARY = "summary.incomplete.json"
 
 
 class Records:
@@ -36,6 +43,31 @@ class Records:
         self.pending_rows: dict[int, dict[int, tuple]] = {}
         self.complete_rows: list[tuple[float, dict]] = []
         self.latency_us: list[float] = []
+        self.writer: LogWriter | None = None
+        self._streamed = 0  # rows already written to the log
+
+    def open_log(self, out_dir: Path) -> None:
+        """Start streaming the log into ``out_dir`` (a previous run's outputs removed
+        first: they must not vouch for this one)."""
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for name in (SUMMARY, INCOMPLETE_SUMMARY, "log.csv"):
+            (out_dir / name).unlink(missing_ok=True)
+        if self.logging:
+            self.writer = LogWriter(out_dir / "log.csv", self.columns())
+
+    def stream(self) -> None:
+        """Make the complete log rows and append them to the log file."""
+        for t, slot in self.complete_rows:
+            self._emit_row(t, slot)
+        self.complete_rows = []
+        if self.writer is not None and len(self.rows) > self._streamed:
+            self.writer.write_rows(np.array(self.rows[self._streamed:]))
+            self._streamed = len(self.rows)
+
+    def abort_log(self) -> None:
+        """Close the log file, keeping its ``.partial`` name (the run did not finish)."""
+        if self.writer is not None:
+            self.writer.abort()
 
     def record(self, agents: list[Agent], t: float, step: int, X: np.ndarray,
                rotors: np.ndarray, sat: np.ndarray, S1: np.ndarray, DIAG: np.ndarray,
@@ -60,11 +92,9 @@ class Records:
             del self.pending_rows[step]
 
     def finish(self) -> None:
-        """Fold the last statistics in and make the log rows (after the run)."""
+        """Fold the last statistics in and make the last log rows (after the run)."""
         self.stats.flush()
-        for t, slot in self.complete_rows:
-            self._emit_row(t, slot)
-        self.complete_rows = []
+        self.stream()
 
     def _emit_row(self, t: float, slot: dict) -> None:
         n = self.n
@@ -112,16 +142,26 @@ class Records:
                 "wall_time_s": wall_s, **process}
 
     def write(self, out_dir: Path, summary: dict) -> None:
-        """``log.csv``, figures and (last) ``summary.json`` into ``out_dir``; only the
-        summary without the whole swarm's log."""
+        """A finished run (``summary["completed"]``): ``log.csv``, figures and (last)
+        ``summary.json`` into ``out_dir``, only the summary without the whole swarm's log.
+        Otherwise ``summary.incomplete.json`` and the log left ``.partial``."""
         from ground.output.write import write_outputs, write_summary  # matplotlib: at the end
 
         out_dir.mkdir(parents=True, exist_ok=True)
+        if not summary.get("completed"):
+            self.abort_log()
+            write_summary(out_dir / INCOMPLETE_SUMMARY, summary)
+            return
         if self.logging and self.rows:
+            if self.writer is None:  # not streamed (no out_dir at the start)
+                self.open_log(out_dir)
+            self.stream()
+            self.writer.close()
             write_outputs(SimResult(self.scenario_name, summary["mode"], self.columns(),
-                                    np.array(self.rows), summary), out_dir)
+                                    np.array(self.rows), summary), out_dir, log_written=True)
         else:
-            write_summary(out_dir / "summary.json", summary)
+            self.abort_log()
+            write_summary(out_dir / SUMMARY, summary)
 
 
 def link_statistics(agents: list[Agent]) -> dict[str, dict]:
@@ -137,8 +177,11 @@ def link_statistics(agents: list[Agent]) -> dict[str, dict]:
             "mavlink_other_system": st.mavlink_ignored,
             "odometry_received": st.odometry_rx, "odometry_skipped": st.odometry_skipped,
             "commands_sent": st.commands_tx,
-            "command_resends": st.command_resends, "airframe_counters": st.airframe}
+            "command_resends": st.command_resends,
+            "wrong_address_dropped": st.wrong_address,
+            "odometry_out_of_step": st.odometry_out_of_step,
+            "airframe_counters": st.airframe}
     return link
 
 
-__all__ = ["Records", "link_statistics"]
+__all__ = ["Records", "link_statistics", "SUMMARY", "INCOMPLETE_SUMMARY"]

@@ -32,6 +32,16 @@ telemetry arrival with the newest neighbour samples, extrapolated to its own tim
 neighbour whose samples stop or whose liveliness token goes away is dropped from the
 neighbour set (:mod:`ground.service.membership`).
 
+Trust (issue 15). Each agent is pinned to its airframe's address and, in lockstep, takes
+only the telemetry of the step it waits for (:mod:`ground.service.agent`); the lockstep
+keeps one sample per (aircraft, step, round), decides pair activity from samples both
+agents of a pair hold, bounds its step tables to a window and stops a stalled step after
+``--step-timeout`` (:mod:`ground.service.lockstep`); real-time extrapolation is bounded
+(``--max-extrapolation``). What was refused is counted in the summary's ``rejected`` (and
+per aircraft in ``link_statistics``). Log rows stream to ``log.csv.partial`` during the
+run; a run that did not finish leaves ``summary.incomplete.json``, never ``summary.json``
+(:mod:`ground.service.records`).
+
 This module composes the pieces — start-up (:mod:`ground.service.startup`), the mode,
 records (:mod:`ground.service.records`) — around one event loop.
 """
@@ -49,9 +59,9 @@ from pathlib import Path
 
 from ground.service.agent import Agent, agent_link
 from ground.service.bus import SwarmBus, ZenohOptions
-from ground.service.lockstep import Lockstep
+from ground.service.lockstep import STEP_TIMEOUT_S, Lockstep, StallError
 from ground.service.membership import Membership
-from ground.service.realtime import RealTime
+from ground.service.realtime import MAX_EXTRAPOLATION_S, RealTime
 from ground.service.records import Records, link_statistics
 from ground.service.references import LocalReferences
 from ground.service.startup import STARTUP_TIMEOUT_S, StartUp, finish_links
@@ -76,7 +86,8 @@ class GroundService:
                  duration_s: float | None = None, out_dir: Path | None = None,
                  progress: bool | None = None, neighbour_timeout_s: float = 0.5,
                  controller: str | None = None, startup_timeout_s: float = STARTUP_TIMEOUT_S,
-                 spin_us: float = 0.0) -> None:
+                 spin_us: float = 0.0, step_timeout_s: float = STEP_TIMEOUT_S,
+                 max_extrapolation_s: float = MAX_EXTRAPOLATION_S) -> None:
         self.scenario = scenario
         self.instances = sorted(instances)
         self.all_ids = [ports.system_id(i) for i in range(scenario.n_aircraft)]
@@ -90,6 +101,8 @@ class GroundService:
         self.agents = [Agent(i, scenario, agent_link(i, bind_host, port_plan.offboard_remote(i),
                                                      key), controller)
                        for i in self.instances]
+        for a in self.agents:
+            a.lockstep = not realtime
         self.by_id = {a.aircraft_id: a for a in self.agents}
         self.by_fd = {a.link.fileno(): a for a in self.agents}
         self._bus_fd = self.bus.fileno()
@@ -103,11 +116,14 @@ class GroundService:
         self.rt: RealTime | None = None
         if realtime:
             self.rt = RealTime(self.bus, self.records, refs, self.members,
-                               duration_s=self.duration, neighbour_timeout_s=neighbour_timeout_s)
+                               duration_s=self.duration, neighbour_timeout_s=neighbour_timeout_s,
+                               max_extrapolation_s=max_extrapolation_s)
         else:
             self.lockstep = Lockstep(self.agents, self.bus, self.records, refs, self.members,
-                                     duration_s=self.duration, spin_s=self.spin_s)
+                                     duration_s=self.duration, spin_s=self.spin_s,
+                                     step_timeout_s=step_timeout_s)
         self.stop_reason: str | None = None
+        self.stalled: str | None = None  # the watchdog's message when the lockstep stalled
         self.loop_wall = math.nan
         self.progress = Progress(self.duration, f"ground {scenario.name}", progress)
         self._last_hb = 0.0
@@ -125,10 +141,20 @@ class GroundService:
                     timeout_s=self.startup_timeout).run()
             if self.lockstep is not None:
                 self.lockstep.prepare()
+            if self.out_dir is not None:
+                self.records.open_log(self.out_dir)  # rows streamed from now on
             t_loop = time.perf_counter()
-            self._loop()
+            try:
+                self._loop()
+            except StallError as exc:
+                log.error("%s", exc)
+                self.stalled = str(exc)
+                self.stop_reason = self.stop_reason or f"stalled: {exc}"
             self.loop_wall = time.perf_counter() - t_loop
             finish_links(self.agents, self.poll)
+        except BaseException:
+            self.records.abort_log()  # what was flown stays in log.csv.partial
+            raise
         finally:
             self.progress.close()
         self.records.finish()
@@ -240,21 +266,26 @@ class GroundService:
                     lock.advance()
                     if not self._drain_bus():
                         break
-            self._status()
+            if self._status() and lock is not None:
+                lock.check_stall(self._last_status)
         if lock is not None:
             lock.finish_step()
 
-    def _status(self) -> None:
+    def _status(self) -> bool:
+        """About once a second: progress, the swarm status on Zenoh and the log rows
+        streamed to disk; True when it ran."""
         now = time.monotonic()
         if now - self._last_status < STATUS_S:
-            return
+            return False
         self._last_status = now
+        self.records.stream()
         t = min((a.time_s for a in self.agents), default=0.0)
         self.progress.update(t)
         self.bus.publish_status(json.dumps({
             "aircraft": [a.aircraft_id for a in self.agents], "time_s": t,
             "members": sorted(self.bus.members()), "dropped": sorted(self.members.dropped),
             "mode": "realtime" if self.realtime else "lockstep"}))
+        return True
 
     # -- the summary --------------------------------------------------------------------
     def summary(self, wall_s: float) -> dict:
@@ -273,8 +304,28 @@ class GroundService:
                    "min_separation_seen_time_s": seen[3],
                    "mode": mode,
                    "spin_us": self.spin_s * 1e6,
+                   "rejected": self.rejected(),
+                   "stalled": self.stalled,
                    "completed": all(a.done for a in self.agents) and self.stop_reason is None}
         return self.records.summary(mode, wall_s, self.duration, self.agents, process)
+
+    def rejected(self) -> dict:
+        """What this process refused from the links and the bus (the summary's
+        ``rejected``; per aircraft details in ``link_statistics``)."""
+        refused: dict[str, int] = {}
+        for a in self.agents:
+            for why, c in a.link.rx_refused.items():
+                refused[why] = refused.get(why, 0) + c
+        out = {"mavlink_refused": refused,
+               "mavlink_wrong_address": sum(a.stats.wrong_address for a in self.agents),
+               "odometry_out_of_step": sum(a.stats.odometry_out_of_step for a in self.agents),
+               "zenoh_samples_bad": self.bus.samples_bad}
+        if self.lockstep is not None:
+            out.update(self.lockstep.rejected())
+        if self.rt is not None:
+            out["neighbour_samples_out_of_step"] = self.rt.out_of_step_samples
+            out["neighbour_extrapolation_max_s"] = self.rt.max_extrapolated_s
+        return out
 
 
 __all__ = ["GroundService", "HEARTBEAT_S"]
