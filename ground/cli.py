@@ -13,6 +13,8 @@
     quadswarm health --port 14580 [--host H] [--timeout S]
     quadswarm compose --scenario paper [--out docker/compose.yaml]
     quadswarm bench airframe
+    quadswarm fuzz [--frames 1000000] [--target airframe|ground|both] [--signing on|off]
+                   [--seed S] [--json FILE]
 
 Environment: for the airframe, ground, run, router and health commands every option
 --foo-bar takes its default from $QUADSWARM_FOO_BAR when that is set and not empty; the
@@ -30,7 +32,22 @@ import json
 import sys
 from pathlib import Path
 
+from ground.ops.argtypes import duration_s, positive_int, rate_hz
 from ground.ops.environment import ENV_NAMES, QuadswarmParser
+
+
+class OutDirError(ValueError):
+    """An output directory that cannot be created or written."""
+
+
+def check_out_dir(path: Path) -> None:
+    """``OutDirError`` (exit 2) before any work when ``path`` cannot take the outputs
+    (:func:`ground.output.write.check_writable`)."""
+    from ground.output.write import check_writable
+
+    why = check_writable(path)
+    if why:
+        raise OutDirError(f"--out {why}")
 
 
 def _add_sim(sub: argparse._SubParsersAction) -> None:
@@ -41,7 +58,7 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, type=Path, help="output directory")
     p.add_argument("--exact", action="store_true",
                    help="exact continuous-time closed loop (reference quality, ideal rotors)")
-    p.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    p.add_argument("--duration", type=duration_s, default=None, help="simulated seconds")
     p.add_argument("--rtol", type=float, default=None, help="exact mode: relative tolerance")
     p.add_argument("--atol", type=float, default=None, help="exact mode: absolute tolerance")
     p.add_argument("--method", choices=EXACT_METHODS, default=None,
@@ -58,7 +75,8 @@ def _add_overrides(p: argparse.ArgumentParser) -> None:
                    help="ideal: signed unbounded rotors; realistic: rotors in [min, max]")
     g.add_argument("--motor-lag", type=float, nargs="?", const=0.02, default=None,
                    metavar="S", help="first-order motor time constant (flag alone: 0.02 s)")
-    g.add_argument("--control-rate", type=float, default=None, metavar="HZ")
+    g.add_argument("--control-rate", type=rate_hz, default=None, metavar="HZ",
+                   help="must divide the physics rate (refused if not)")
     g.add_argument("--rotor-max", type=float, default=None, metavar="N",
                    help="maximum thrust per rotor")
 
@@ -69,11 +87,12 @@ def apply_overrides(scenario, args: argparse.Namespace):
 
     from ground.scenario.checks import check_scenario
     from ground.scenario.loader import with_overrides
+    from ground.scenario.model import ScenarioError
 
     changes: dict = {}
     if args.controller:
         changes["controller"] = args.controller
-    if args.control_rate:
+    if args.control_rate is not None:
         changes["control_rate_hz"] = args.control_rate
     air: dict = {}
     if args.airframe:
@@ -87,7 +106,11 @@ def apply_overrides(scenario, args: argparse.Namespace):
     if not changes:
         return scenario
     out = with_overrides(scenario, **changes)
-    check_scenario(out)
+    try:
+        check_scenario(out)
+    except ScenarioError as exc:
+        raise ScenarioError("<command line>", exc.key,
+                            f"{exc.reason} (with the command-line overrides)") from None
     return out
 
 
@@ -98,6 +121,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from ground.sim.fixed_step import run_fixed_step
 
     scenario = apply_overrides(load_scenario(args.scenario), args)
+    check_out_dir(args.out)
     progress = False if args.quiet else None
     if args.exact:
         result = run_exact(scenario, duration_s=args.duration, method=args.method,
@@ -117,6 +141,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from ground.sim.studies import sweep
 
     scenario = apply_overrides(load_scenario(args.scenario), args)
+    check_out_dir(args.out)
     rep = sweep(scenario, args.seeds, args.out, jobs=args.jobs, duration_s=args.duration,
                 max_tilt_deg=args.max_tilt, jitter_m=args.jitter, first_seed=args.first_seed)
     write_summary(args.out / "sweep.json", rep)
@@ -128,7 +153,9 @@ def _cmd_degrade(args: argparse.Namespace) -> int:
     from ground.scenario.loader import load_scenario
     from ground.sim.studies import degrade
 
-    rows = degrade(load_scenario(args.scenario), args.out, jobs=args.jobs,
+    scenario = load_scenario(args.scenario)
+    check_out_dir(args.out)
+    rows = degrade(scenario, args.out, jobs=args.jobs,
                    duration_s=args.duration)
     write_summary(args.out / "degrade.json", {"rows": rows})
     return 0
@@ -196,15 +223,19 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=helptext)
         p.add_argument("--scenario", required=True)
         p.add_argument("--out", required=True, type=Path)
-        p.add_argument("--duration", type=float, default=None)
-        p.add_argument("--jobs", type=int, default=2, help="parallel runs")
+        p.add_argument("--duration", type=duration_s, default=None)
+        p.add_argument("--jobs", type=positive_int, default=2, help="parallel runs")
         if name == "sweep":
-            p.add_argument("--seeds", type=int, default=20)
+            p.add_argument("--seeds", type=positive_int, default=20)
             p.add_argument("--first-seed", type=int, default=0)
             p.add_argument("--max-tilt", type=float, default=120.0, metavar="DEG")
             p.add_argument("--jitter", type=float, default=2.0, metavar="M",
                            help="uniform position jitter per axis")
             _add_overrides(p)
+    from ground.bench.fuzz import add_fuzz_arguments
+
+    add_fuzz_arguments(sub.add_parser(
+        "fuzz", help="fuzzed MAVLink frames at a live airframe and ground agent"))
     p = sub.add_parser("plot", help="redraw the figures of an output directory from its log")
     p.add_argument("dir", type=Path)
     p = sub.add_parser("bench", help="benchmarks (print sim-seconds per wall-second)")
@@ -223,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", required=True)
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--realtime", action="store_true", help="wall-clock pacing (no lockstep)")
-    p.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    p.add_argument("--duration", type=duration_s, default=None, help="simulated seconds")
     p.add_argument("--swarm", default="default")
     p.add_argument("--base-port", type=int, default=None,
                    help="one UDP port scheme for all instances (protocol.ports)")
@@ -234,6 +265,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "its next datagram before blocking (default 2000; 0: always block, "
                         "for a machine you share)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--signing", choices=["on", "off"], default="on",
+                   help="MAVLink 2 signing with a key generated for the run (default on)")
+    p.add_argument("--signing-key-file", default=None, metavar="F",
+                   help="sign with this key instead of a generated one")
+    p.add_argument("--zenoh-auth", choices=["on", "off"], default="on",
+                   help="Zenoh user/password and access rules generated for the run")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE",
+                   help="the ground's Zenoh JSON5 config (replaces the generated auth)")
+    p.add_argument("--zenoh-listen", default=None, metavar="ENDPOINT",
+                   help="the ground's Zenoh endpoint (default tcp/127.0.0.1:<free port>)")
     from ground.ops.router import add_router_arguments
 
     p = sub.add_parser("router", help="a Zenoh router (zenoh-python) from a JSON5 config")
@@ -254,6 +295,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 #: subcommands whose options default from QUADSWARM_* variables (the deployed processes)
 ENV_COMMANDS = ("airframe", "ground", "run", "router", "health")
+
+
+def _cmd_fuzz(args: argparse.Namespace) -> int:
+    from ground.bench.fuzz import main_fuzz
+
+    return main_fuzz(args)
 
 
 def _cmd_airframe(args: argparse.Namespace) -> int:
@@ -315,13 +362,16 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         handler = {"sim": _cmd_sim, "plot": _cmd_plot, "bench": _cmd_bench,
-                   "sweep": _cmd_sweep, "degrade": _cmd_degrade,
+                   "sweep": _cmd_sweep, "degrade": _cmd_degrade, "fuzz": _cmd_fuzz,
                    "airframe": _cmd_airframe, "ground": _cmd_ground,
                    "run": _cmd_run, "router": _cmd_router, "health": _cmd_health,
                    "compose": _cmd_compose}[args.command]
         return handler(args)
     except ScenarioError as exc:
         print(f"quadswarm: scenario error: {exc}", file=sys.stderr)
+        return 2
+    except OutDirError as exc:
+        print(f"quadswarm: {exc}", file=sys.stderr)
         return 2
     except FileNotFoundError as exc:
         print(f"quadswarm: {exc}", file=sys.stderr)

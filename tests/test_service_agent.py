@@ -387,4 +387,4 @@ def test_ground_refuses_an_unwritable_out_before_any_work(tmp_path, capsys):
     args = p.parse_args(["--scenario", "no-such-scenario", "--out",
                          str(tmp_path / "file" / "out"), "--quiet"])
     assert main_ground(args) == 2  # before the scenario is even loaded
-    assert "not writable" in capsys.readouterr().err
+    assert "not a writable directory" in capsys.readouterr().err

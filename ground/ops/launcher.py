@@ -227,19 +227,6 @@ def _on_sigterm(signum, frame) -> None:
     raise _Terminated
 
 
-def check_out_dir(out: Path) -> str | None:
-    """Why ``out`` cannot take the run's outputs (None: it can): made if missing, then a
-    file is created and removed in it, before any process starts."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f".quadswarm-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        return f"--out {out}: not a writable directory ({exc.strerror or exc})"
-    return None
-
-
 def _fmt(value, spec: str) -> str:
     """A summary number for the headline; stored non-finite values ("inf": one aircraft,
     no pair) and missing ones print as they are."""
@@ -253,9 +240,11 @@ def main_run(args) -> int:
     from ground.scenario.loader import load_scenario
 
     scenario = load_scenario(args.scenario)
-    why = check_out_dir(Path(args.out))
+    from ground.output.write import check_writable
+
+    why = check_writable(Path(args.out))
     if why:
-        print(f"quadswarm run: {why}", file=sys.stderr)
+        print(f"quadswarm run: --out {why}", file=sys.stderr)
         return 2
     signing = getattr(args, "signing", "on") != "off"
     try:

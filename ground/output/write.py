@@ -42,7 +42,7 @@ def check_writable(out_dir: Path) -> str | None:
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
-        return f"{out_dir}: not writable ({exc.strerror or exc})"
+        return f"{out_dir}: not a writable directory ({exc.strerror or exc})"
     return None
 
 

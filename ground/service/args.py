@@ -13,6 +13,7 @@ import math
 import sys
 from pathlib import Path
 
+from ground.ops.argtypes import duration_s
 from ground.service.bus import ZenohOptions, add_zenoh_arguments
 from ground.service.startup import STARTUP_TIMEOUT_S
 from protocol import ports
@@ -29,7 +30,7 @@ def add_ground_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--base-port", type=int, default=None,
                    help="one port scheme for all instances (protocol.ports)")
     p.add_argument("--realtime", action="store_true", help="real-time mode (no lockstep)")
-    p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--duration", type=duration_s, default=None, help="simulated seconds")
     p.add_argument("--out", type=Path, default=None, help="write log/summary/figures here")
     p.add_argument("--controller", choices=["exact", "flyable"], default=None)
     p.add_argument("--signing-key-file", default=None)

@@ -9,7 +9,8 @@ the neighbour set with a warning (:mod:`ground.service.membership`).
 
 Extrapolation is bounded: a neighbour sample more than ``--max-extrapolation`` (0.5 s)
 away from the agent's own time, ahead or behind, is not used; the neighbour counts as
-departed (recorded once, ``via: "out of step"``) until its samples are in step again. An
+departed (recorded once per neighbour while it is still sending, ``via: "out of step"``;
+a neighbour that went silent is the timeout's) until its samples are in step again. An
 airframe that was stopped for seconds thus rejoins only when its telemetry has caught up,
 never as a phantom extrapolated seconds ahead.
 """
@@ -81,14 +82,20 @@ class RealTime:
             lag = abs(agent.time_s - s.time_s)
             if lag > self.max_extrapolation_s:
                 self.out_of_step_samples += 1
+                # Out of step = still sending, but at another time (e.g. an airframe that
+                # was stopped and resumed); a neighbour whose samples just stopped is the
+                # timeout's above, once its silence is long enough.
+                sending = now - t_rx < 0.5 * timeout
                 pair = (agent.aircraft_id, j)
-                if pair not in self.out_of_step:
+                if sending and pair not in self.out_of_step:
                     self.out_of_step.add(pair)
                     log.warning("aircraft %d: neighbour %d out of step by %.2f s: not "
                                 "extrapolated, treated as departed until in step",
                                 agent.aircraft_id, j, agent.time_s - s.time_s)
-                    members.record(j, wall_s=now, via="out of step", time_s=agent.time_s,
-                                   seen_by=agent.aircraft_id, lag_s=agent.time_s - s.time_s)
+                    if not any(p[1] == j for p in self.out_of_step if p != pair):
+                        members.record(j, wall_s=now, via="out of step",
+                                       time_s=agent.time_s, seen_by=agent.aircraft_id,
+                                       lag_s=agent.time_s - s.time_s)
                 continue
             if (agent.aircraft_id, j) in self.out_of_step:
                 self.out_of_step.discard((agent.aircraft_id, j))
