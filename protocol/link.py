@@ -9,11 +9,13 @@ one for peers:
 
 * the *default peer* (the configured remote; its host name may be looked up in the
   background until it resolves) never expires;
-* a peer that sent a frame that passed the checks is added (``add_peer``) and expires after
-  ``peer_expiry_s`` of silence; at most ``max_peers`` are kept, the oldest learned one
-  gives way.
+* a peer the owner adds (``add_peer``; the vehicle adds a sender only when its frame passed
+  the signature check) expires after ``peer_expiry_s`` of silence; at most ``max_peers``
+  are kept, the oldest learned one gives way.
 
-Frames go to every current peer. :meth:`frames` splits a datagram into checked frames and
+Frames go to every current peer; :meth:`reply` also answers one asker that is not a peer.
+A message that cannot be packed is counted (``tx_pack_errors``, ``on_tx_error``), not
+raised. :meth:`frames` splits a datagram into checked frames and
 counts what it refused by reason in ``rx_refused`` (the junk kinds of
 ``protocol.framing.JUNK_KINDS``, the signing reasons "unsigned", "badsig", "replay",
 "decode" and "socket"); an ``on_refused`` callback sees each refusal as it happens (the
@@ -28,6 +30,7 @@ from __future__ import annotations
 import logging
 import math
 import socket
+import struct
 import threading
 import time
 from collections import Counter
@@ -67,7 +70,8 @@ class MavlinkLink:
                  key: bytes | None = None, link_id: int = 0, name: str = "mavlink",
                  max_peers: int = MAX_PEERS, peer_expiry_s: float = PEER_EXPIRY_S,
                  verifier: StreamVerifier | None = None,
-                 on_refused: Callable[[str], None] | None = None) -> None:
+                 on_refused: Callable[[str], None] | None = None,
+                 on_tx_error: Callable[[Exception], None] | None = None) -> None:
         self.name = name
         self.sock = sock
         self.mav = M.MAVLink(None, sysid, compid)
@@ -79,6 +83,7 @@ class MavlinkLink:
             verifier = StreamVerifier(key)
         self.verifier = verifier if key is not None else None
         self.on_refused = on_refused
+        self.on_tx_error = on_tx_error
         self.max_peers = max_peers
         self.peer_expiry_s = peer_expiry_s
         self.default_peer: Address | None = None
@@ -89,7 +94,8 @@ class MavlinkLink:
         self._rxd = M.MAVLink(None, sysid, compid)  # decoder (signatures checked here)
         self.rx_refused: Counter[str] = Counter()
         self.tx_frames = 0
-        self.tx_errors = 0
+        self.tx_errors = 0  # datagrams the socket refused
+        self.tx_pack_errors = 0  # messages that could not be packed (not sent)
 
     # -- peers ----------------------------------------------------------------------------
     def set_default_peer(self, addr: Address | None) -> None:
@@ -179,9 +185,33 @@ class MavlinkLink:
         self.mav.seq = (self.mav.seq + 1) & 0xFF
         return buf
 
+    def tx_failed(self, exc: Exception) -> None:
+        """A message that could not be built or packed: counted, never raised."""
+        self.tx_pack_errors += 1
+        if self.on_tx_error is not None:
+            self.on_tx_error(exc)
+
     def send(self, msg) -> None:
-        """Pack ``msg`` and send it to every peer."""
-        self.send_bytes(self.pack(msg))
+        """Pack ``msg`` and send it to every peer (a packing error, e.g. a float32 overflow
+        or a value out of its field's range, is counted by :meth:`tx_failed`)."""
+        try:
+            buf = self.pack(msg)
+        except (struct.error, OverflowError, ValueError, TypeError, AttributeError) as exc:
+            self.tx_failed(exc)
+            return
+        self.send_bytes(buf)
+
+    def reply(self, msg, addr: Address) -> None:
+        """An answer to a request from ``addr``: to every peer, and to ``addr`` once if it
+        is not one (an unauthenticated asker gets its answer, never the streams)."""
+        try:
+            buf = self.pack(msg)
+        except (struct.error, OverflowError, ValueError, TypeError, AttributeError) as exc:
+            self.tx_failed(exc)
+            return
+        self.send_bytes(buf)
+        if addr not in self.peers:
+            self.send_to(buf, addr)
 
     def send_payload(self, msgid: int, crc_extra: int, payload: bytes) -> None:
         """Frame ``payload`` and send it to every peer (the per-step ODOMETRY)."""

@@ -79,46 +79,84 @@ _COUNTERS = [
     ("QS_RX_REPLAY", "correctly signed frames with an old timestamp (replays)"),
     ("QS_RX_UNHANDLED", "valid frames of messages the airframe does not act on"),
     ("QS_TX_RESEND", "lockstep telemetry re-sent because a command did not come"),
+    ("QS_TX_ERROR", "telemetry messages that could not be built or packed (not sent)"),
+    ("QS_NONFINITE", "crashes on a non-finite or diverged state (|x| >= 1e15)"),
     ("QS_FS_COUNT", "failsafe activations"),
 ]
 
 _INF = math.inf
+# Limits (each one line why). Values of every shipped scenario lie well inside them.
+MASS_MAX_KG = 1000.0  # beyond any multirotor; keeps thrust/mass and g*mass finite
+INERTIA_MIN_KG_M2 = 1e-7  # a 27 g Crazyflie has 1.4e-5; smaller makes J^-1 blow the rates up
+INERTIA_MAX_KG_M2 = 100.0  # beyond any multirotor
+ARM_MIN_M, ARM_MAX_M = 1e-3, 10.0  # a physical arm; 1e30 gave NaN torques (issue 15)
+YAW_E_MAX_M = 1.0  # |E| = yaw torque per thrust; real rotors are ~0.01-0.1 m
+THRUST_MAX_N = 1000.0  # per rotor; bounds the force and the float32 telemetry
+MOTOR_TAU_MAX_S = 10.0  # a lag longer than this is no rotor
+FS_TIMEOUT_MAX_S = 10.0  # a longer command loss than this is no failsafe (1e30 disabled it)
+RESEND_MAX_MS = 5000.0  # lockstep re-send; longer stalls a lost datagram's step for seconds
+CTRL_RATE_MAX_HZ = 1000.0  # control steps: each costs a telemetry burst (CPU denial of service)
+PHYS_RATE_MAX_HZ = 10000.0  # physics steps cost CPU in real time (denial of service)
+GRAVITY_MAX_M_S2 = 100.0  # ten Earth gravities
+IMU_ACC_STD_MAX = 100.0  # m/s^2: noise beyond 10 g is no sensor
+IMU_GYR_STD_MAX = 10.0  # rad/s: noise beyond this is no sensor
+#: RK4 on the motor lag tau dm/dt = cmd - m is stable for dt/tau < 2.785 (|R(-dt/tau)| <= 1,
+#: R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24); requiring tau >= dt keeps a margin of 2.8 and an
+#: accurate, non-oscillating lag (R(-1) = 0.375). tau = 0 means no lag (thrust = command).
+MOTOR_TAU_MIN_STEPS = 1.0
+
+
+def motor_lag_stable(tau_s: float, physics_rate_hz: float) -> bool:
+    """The stability limit of QS_MOTOR_TAU at a physics rate: ``tau = 0`` (no lag) or
+    ``tau >= MOTOR_TAU_MIN_STEPS / physics_rate`` (see the constant)."""
+    return tau_s == 0.0 or tau_s * physics_rate_hz >= MOTOR_TAU_MIN_STEPS
+
+
 PARAMS: tuple[ParamDef, ...] = (
-    _p("QS_MASS", "real", True, "kg", "mass", 0.0, _INF, 0.5, above=True),
+    _p("QS_MASS", "real", True, "kg", "mass", 0.0, MASS_MAX_KG, 0.5, above=True),
     _p("QS_IXX", "real", True, "kg m^2", "inertia J[0,0] (body FLU = paper); J stays "
-       "positive definite", 0.0, _INF, 0.005, above=True),
-    _p("QS_IYY", "real", True, "kg m^2", "inertia J[1,1]", 0.0, _INF, 0.005, above=True),
-    _p("QS_IZZ", "real", True, "kg m^2", "inertia J[2,2]", 0.0, _INF, 0.009, above=True),
-    _p("QS_IXY", "real", True, "kg m^2", "product of inertia J[0,1] = J[1,0]"),
-    _p("QS_IXZ", "real", True, "kg m^2", "product of inertia J[0,2] = J[2,0]"),
-    _p("QS_IYZ", "real", True, "kg m^2", "product of inertia J[1,2] = J[2,1]"),
-    _p("QS_ARM_L", "real", True, "m", "arm length L of (3)", 0.0, _INF, 0.25, above=True),
-    _p("QS_YAW_E", "real", True, "m", "yaw coefficient E of (3)", -_INF, _INF, 0.05),
+       "positive definite", INERTIA_MIN_KG_M2, INERTIA_MAX_KG_M2, 0.005),
+    _p("QS_IYY", "real", True, "kg m^2", "inertia J[1,1]", INERTIA_MIN_KG_M2,
+       INERTIA_MAX_KG_M2, 0.005),
+    _p("QS_IZZ", "real", True, "kg m^2", "inertia J[2,2]", INERTIA_MIN_KG_M2,
+       INERTIA_MAX_KG_M2, 0.009),
+    _p("QS_IXY", "real", True, "kg m^2", "product of inertia J[0,1] = J[1,0]",
+       -INERTIA_MAX_KG_M2, INERTIA_MAX_KG_M2),
+    _p("QS_IXZ", "real", True, "kg m^2", "product of inertia J[0,2] = J[2,0]",
+       -INERTIA_MAX_KG_M2, INERTIA_MAX_KG_M2),
+    _p("QS_IYZ", "real", True, "kg m^2", "product of inertia J[1,2] = J[2,1]",
+       -INERTIA_MAX_KG_M2, INERTIA_MAX_KG_M2),
+    _p("QS_ARM_L", "real", True, "m", "arm length L of (3)", ARM_MIN_M, ARM_MAX_M, 0.25),
+    _p("QS_YAW_E", "real", True, "m", "yaw coefficient E of (3)", -YAW_E_MAX_M, YAW_E_MAX_M,
+       0.05),
     _p("QS_FMAX", "real", True, "N", "maximum rotor thrust (control 1.0); > QS_FMIN",
-       0.0, _INF, 4.0, above=True),
-    _p("QS_FMIN", "real", True, "N", "minimum rotor thrust (realistic rotors); < QS_FMAX"),
+       0.0, THRUST_MAX_N, 4.0, above=True),
+    _p("QS_FMIN", "real", True, "N", "minimum rotor thrust (realistic rotors); < QS_FMAX",
+       -THRUST_MAX_N, THRUST_MAX_N),
     _p("QS_REVERSIBLE", "int", True, "", "1: signed thrust, controls in [-1, 1], unclamped",
        0, 1, 1),
-    _p("QS_MOTOR_TAU", "real", True, "s", "first-order motor time constant (0: none)",
-       0.0, _INF, 0.0),
+    _p("QS_MOTOR_TAU", "real", True, "s", "first-order motor time constant (0: none); "
+       "0 or >= one physics step (RK4 stability)", 0.0, MOTOR_TAU_MAX_S, 0.0),
     _p("QS_CTRL_RATE", "real", True, "Hz", "control (telemetry step) rate; before start only",
-       0.0, _INF, 250.0, above=True),
+       0.0, CTRL_RATE_MAX_HZ, 250.0, above=True),
     _p("QS_PHYS_RATE", "real", True, "Hz", "physics rate, a multiple of QS_CTRL_RATE (whole "
-       "microseconds per control period); before start only", 0.0, _INF, 1000.0, above=True),
-    _p("QS_GRAVITY", "real", False, "m/s^2", "gravity", default=9.81),
+       "microseconds per control period); before start only", 0.0, PHYS_RATE_MAX_HZ, 1000.0,
+       above=True),
+    _p("QS_GRAVITY", "real", False, "m/s^2", "gravity", 0.0, GRAVITY_MAX_M_S2, 9.81),
     _p("QS_LOCKSTEP", "int", False, "", "1: lockstep, 0: real time", default=1),
     _p("QS_FS_TIMEOUT", "real", True, "s", "real time: command loss before failsafe",
-       0.0, _INF, 0.5, above=True),
+       0.0, FS_TIMEOUT_MAX_S, 0.5, above=True),
     _p("QS_FS_ACTION", "int", True, "", "failsafe action: 0 cut motors, 1 hover thrust",
        0, 1, 1),
     _p("QS_RESEND_MS", "real", True, "ms", "lockstep: re-send interval of step telemetry",
-       1.0, _INF, 20.0),
+       1.0, RESEND_MAX_MS, 20.0),
     _p("QS_IMU_ACC_STD", "real", True, "m/s^2", "HIGHRES_IMU accelerometer noise std",
-       0.0, _INF, 0.0),
-    _p("QS_IMU_GYR_STD", "real", True, "rad/s", "HIGHRES_IMU gyro noise std", 0.0, _INF, 0.0),
+       0.0, IMU_ACC_STD_MAX, 0.0),
+    _p("QS_IMU_GYR_STD", "real", True, "rad/s", "HIGHRES_IMU gyro noise std", 0.0,
+       IMU_GYR_STD_MAX, 0.0),
     _p("QS_SIGNING", "int", False, "", "1: MAVLink 2 signing required"),
     _p("QS_STEP", "int", False, "", "current telemetry step k"),
-    _p("QS_CRASHED", "int", False, "", "1 after ground contact"),
+    _p("QS_CRASHED", "int", False, "", "1 after ground contact or a non-finite state"),
     *(_p(n, "int", False, "", d) for n, d in _COUNTERS),
 )
 PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
@@ -132,7 +170,8 @@ PHYSICAL_PARAMS = ("QS_MASS", "QS_IXX", "QS_IYY", "QS_IZZ", "QS_IXY", "QS_IXZ", 
                    "QS_GRAVITY", "QS_CTRL_RATE")
 #: the link counters the ground reads back at the end of a run
 LINK_COUNTERS = ("QS_RX_OK", "QS_RX_BAD", "QS_RX_STALE", "QS_RX_RANGE", "QS_TX_RESEND",
-                 "QS_RX_UNSIGNED", "QS_RX_BADSIG", "QS_RX_REPLAY", "QS_FS_COUNT")
+                 "QS_RX_UNSIGNED", "QS_RX_BADSIG", "QS_RX_REPLAY", "QS_FS_COUNT",
+                 "QS_TX_ERROR", "QS_NONFINITE")
 
 
 def param_id_bytes(name: str) -> bytes:
@@ -147,5 +186,5 @@ def param_id_text(raw: str | bytes) -> str:
 
 
 __all__ = ["ParamDef", "PARAMS", "PARAM_INDEX", "PARAM_BY_NAME", "COUNTER_NAMES",
-           "RX_DROP_COUNTERS", "PHYSICAL_PARAMS", "LINK_COUNTERS", "param_id_bytes",
-           "param_id_text"]
+           "MOTOR_TAU_MIN_STEPS", "motor_lag_stable", "RX_DROP_COUNTERS", "PHYSICAL_PARAMS",
+           "LINK_COUNTERS", "param_id_bytes", "param_id_text"]

@@ -70,6 +70,8 @@ class StreamVerifier:
         self.key = key
         self.max_streams = max_streams
         self.streams: dict[tuple[int, int, int], int] = {}  # (link, sys, comp) -> last ts
+        self.accepted = 0  # frames accepted so far (a persister saves when this moves)
+        self.new_stream_floor = 0  # a new stream's first timestamp must be above this
 
     def check(self, frame: bytes, signed: bool, sysid: int, compid: int) -> str | None:
         if not signed:
@@ -80,14 +82,43 @@ class StreamVerifier:
         stream = (link_id, sysid, compid)
         last = self.streams.get(stream)
         if last is None:
-            if ts + NEW_STREAM_MAX_AGE < signing_timestamp():
+            if ts + NEW_STREAM_MAX_AGE < signing_timestamp() or ts <= self.new_stream_floor:
                 return "replay"
             if len(self.streams) >= self.max_streams:
                 self.streams.pop(next(iter(self.streams)))
         elif ts <= last:
             return "replay"
         self.streams[stream] = ts
+        self.accepted += 1
         return None
+
+    def snapshot(self) -> list[list[int]]:
+        """The streams' last timestamps as ``[[link, sys, comp, ts], ...]`` (JSON-able)."""
+        return [[*stream, ts] for stream, ts in self.streams.items()]
+
+    def restore(self, entries, margin: int = 0, saved_at: int = 0) -> int:
+        """Take last timestamps saved by :meth:`snapshot` at signing time ``saved_at`` (a
+        restart must not accept what was accepted before it): each stream's last becomes
+        ``max(current, saved + margin)`` and a new stream's first frame must be newer than
+        ``saved_at + margin`` (``margin``: timestamps that may have been accepted after the
+        save). Malformed entries are skipped; returns how many were taken."""
+        if isinstance(saved_at, int) and not isinstance(saved_at, bool) and saved_at > 0:
+            self.new_stream_floor = max(self.new_stream_floor, saved_at + margin)
+        n = 0
+        for e in entries:
+            if not (isinstance(e, list | tuple) and len(e) == 4
+                    and all(isinstance(x, int) and not isinstance(x, bool) for x in e)):
+                continue
+            link_id, sysid, compid, ts = e
+            if not (0 <= link_id < 256 and 0 <= sysid < 256 and 0 <= compid < 256
+                    and 0 <= ts < 1 << 48):
+                continue
+            if len(self.streams) >= self.max_streams:
+                break
+            stream = (link_id, sysid, compid)
+            self.streams[stream] = max(self.streams.get(stream, -1), ts + margin)
+            n += 1
+        return n
 
 
 class SigningKeyError(ValueError):

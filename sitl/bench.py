@@ -65,7 +65,7 @@ def lockstep_round_trip(steps: int = 5000, warmup: int = 200, spin_us: float = 0
 
 
 def realtime_jitter(seconds: float = 4.0) -> dict:
-    a = start_airframe("--quiet", "--fs-timeout", "1000", realtime=True)
+    a = start_airframe("--quiet", "--fs-timeout", "10", realtime=True)
     try:
         c = a.client
         assert c.arm().result == M.MAV_RESULT_ACCEPTED

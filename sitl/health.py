@@ -5,10 +5,10 @@
 From an ephemeral UDP socket it sends the airframe's local port a MAVLink 2 HEARTBEAT (as a
 GCS) and a COMMAND_LONG MAV_CMD_REQUEST_MESSAGE for HEARTBEAT, repeated every 0.5 s (UDP may
 drop a datagram), and exits 0 as soon as a HEARTBEAT of a vehicle arrives, 1 (with the
-reason on stderr) if none does within the timeout. The airframe adds every sender of a valid
-frame as a telemetry peer and answers REQUEST_MESSAGE at once, in lockstep before the ground
-agent's first command as well as in real time, so a healthy airframe answers in
-milliseconds. With signing (``--signing-key-file`` or the airframe's own
+reason on stderr) if none does within the timeout. The airframe answers REQUEST_MESSAGE at
+once to the address that asked (without signing it sends the asker no streams), in lockstep
+before the ground agent's first command as well as in real time, so a healthy airframe
+answers in milliseconds. With signing (``--signing-key-file`` or the airframe's own
 ``QUADSWARM_SIGNING_KEY_FILE`` / ``QUADSWARM_SIGNING_KEY``) the probe signs its frames and
 accepts only correctly signed answers.
 """

@@ -295,6 +295,8 @@ def start_airframe(*args: str, scenario: str = "hover", realtime: bool = False,
     if key is not None:
         penv[SIGNING_KEY_ENV] = key.hex()
     log_dir = Path(log_dir) if log_dir is not None else Path(os.environ.get("TMPDIR", "/tmp"))
+    if env is None or "XDG_STATE_HOME" not in env:  # signing replay state: not in $HOME
+        penv["XDG_STATE_HOME"] = str(log_dir)
     log_path = log_dir / f"airframe-{sock.getsockname()[1]}.log"
     err = open(log_path, "w")  # noqa: SIM115 - handed to the child
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, env=penv, text=True,

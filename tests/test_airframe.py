@@ -426,7 +426,8 @@ def test_pymavlink_mavutil_gcs_style_client_on_px4_ports(tmp_path):
 
 def test_ground_host_name_resolved_or_looked_up_in_the_background(airframe_factory):
     """Compose starts the ground container after its airframes: a ground host name that
-    does not resolve yet must not stop the airframe, which answers whoever writes to it."""
+    does not resolve yet must not stop the airframe, which answers requests meanwhile (an
+    unsigned sender is answered, never made a telemetry peer)."""
     named = airframe_factory("--ground-host", "localhost")
     assert named.ready["remote"] == f"127.0.0.1:{named.client.port}"
     a = airframe_factory("--ground-host", "no-such-host.invalid", "--realtime")
@@ -434,7 +435,9 @@ def test_ground_host_name_resolved_or_looked_up_in_the_background(airframe_facto
     c = a.client
     assert c.recv(0.5) == []  # no default peer: nothing is sent yet
     c.send(c.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0))
-    assert c.wait("HEARTBEAT", 3.0).get_srcSystem() == 1
+    assert c.recv(1.2) == []  # a frame does not make its sender a peer
+    hb = request(c, M.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT")  # the health probe's way
+    assert hb.get_srcSystem() == 1
     assert "does not resolve yet" in a.log_text()
 
 

@@ -38,6 +38,14 @@ def _recrc(frame: bytearray) -> bytearray:
     return frame
 
 
+#: PARAM_SETs every vehicle must refuse: NaN, inf, out of range, unstable
+_BAD_PARAMS = [(n, v) for n in (b"QS_MASS", b"QS_FMAX", b"QS_IXX")
+               for v in (math.nan, math.inf, -1.0, 0.0)] + [
+    (b"QS_MOTOR_TAU", 1e-5), (b"QS_ARM_L", 1e30), (b"QS_YAW_E", -1e30),
+    (b"QS_FS_TIMEOUT", 1e30), (b"QS_RESEND_MS", 1e9), (b"QS_PHYS_RATE", 1e9),
+    (b"QS_CTRL_RATE", 1e9), (b"QS_IMU_ACC_STD", 1e30), (b"QS_IXY", 1e30)]
+
+
 class Junk:
     """Generator of malformed or unwelcome datagrams for the airframe at step time ``t``."""
 
@@ -60,9 +68,9 @@ class Junk:
                 m.command_long_encode(99, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0),
                 m.command_long_encode(1, 77, 400, 0, 0, 0, 0, 0, 0, 0, 0),
                 m.param_set_encode(42, 1, b"QS_MASS", 5.0, 9)])
-        elif k == 3:  # bad parameter values
-            msg = m.param_set_encode(1, 1, r.choice([b"QS_MASS", b"QS_FMAX", b"QS_IXX"]),
-                                     r.choice([math.nan, math.inf, -1.0, 0.0]), 9)
+        elif k == 3:  # bad parameter values (with issue 15's finding 5: each broke a vehicle)
+            name, value = r.choice(_BAD_PARAMS)
+            msg = m.param_set_encode(1, 1, name, value, 9)
         elif k == 4:
             msg = m.param_set_encode(1, 1, b"QS_RX_BAD", 0.0, 6)  # read-only
         elif k == 5:

@@ -161,3 +161,24 @@ def test_send_errors_are_counted_not_raised(links):
     a.sock.close()  # a closed socket: every send fails
     a.send(a.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, 0, 0, 0, 0))
     assert a.tx_errors == 1 and a.tx_frames == 0
+
+
+def test_reply_reaches_the_asker_once_and_pack_errors_are_counted(links):
+    errors: list[Exception] = []
+    a = links(on_tx_error=errors.append)
+    ground, asker = links(sysid=255), links(sysid=254)
+    a.set_default_peer(_addr(ground))
+    a.reply(a.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, 0, 0, 0, 0), _addr(asker))
+    assert len(_datagrams(ground, 1)) == 1 and len(_datagrams(asker, 1)) == 1
+    a.reply(a.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, 0, 0, 0, 0), _addr(ground))
+    assert len(_datagrams(ground, 2, 0.3)) == 1  # the asker is a peer: not twice
+    a.send(a.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, 0, 0, 0, 0))
+    assert len(_datagrams(ground, 1)) == 1
+    assert _datagrams(asker, 1, 0.3) == []  # a reply made nobody a peer
+    seq = a.mav.seq
+    # a float32 overflow and an integer out of its field: counted, nothing sent, no raise
+    a.send(M.MAVLink_odometry_message(0, 0, 0, 1e300, 0, 0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0,
+                                      [math.nan] * 21, [math.nan] * 21, 0, 0, 0))
+    a.reply(M.MAVLink_global_position_int_message(0, 2**40, 0, 0, 0, 0, 0, 0, 0), _addr(asker))
+    assert a.tx_pack_errors == 2 and len(errors) == 2 and a.mav.seq == seq
+    assert _datagrams(ground, 1, 0.3) == [] and _datagrams(asker, 1, 0.3) == []

@@ -45,7 +45,7 @@ def test_airframe_refuses_physical_values_the_vehicle_would_refuse(tmp_path):
                         "--local-port", "0", "--remote-port", "0"],
                        capture_output=True, text=True, timeout=120, cwd=REPO)
     assert r.returncode == 2
-    assert "quadswarm airframe: mass_kg -1: QS_MASS must be in (0, inf)" in r.stderr
+    assert "quadswarm airframe: mass_kg -1: QS_MASS must be in (0, 1000]" in r.stderr
     r = subprocess.run([sys.executable, "-m", "ground.cli", "airframe", "--scenario", "hover",
                         "--local-port", "0", "--remote-port", "0", "--fmin", "5"],
                        capture_output=True, text=True, timeout=120, cwd=REPO)

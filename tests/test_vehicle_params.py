@@ -14,6 +14,9 @@ from protocol.params import COUNTER_NAMES, PARAM_INDEX, PARAMS
 #: control rate (250 Hz), so that boundary is checked with the lowest rate the rule allows
 _JUST_ABOVE = {"QS_PHYS_RATE": 250.0}
 _TINY = 2.0 ** -10  # exact in float32
+#: table boundaries a structural check refuses: J not positive definite, QS_FMIN >= QS_FMAX
+_STRUCTURAL = {("QS_IXY", -100.0), ("QS_IXY", 100.0), ("QS_IXZ", -100.0), ("QS_IXZ", 100.0),
+               ("QS_IYZ", -100.0), ("QS_IYZ", 100.0), ("QS_FMIN", 1000.0)}
 
 
 def _f32(x: float) -> float:
@@ -69,6 +72,10 @@ def test_param_set_enforces_the_tables_ranges(airframe):
             assert c.param_set(p.name, x) == before, (p.name, x)
             n_refused += 1
         for x in accepted:
+            if (p.name, x) in _STRUCTURAL:
+                assert c.param_set(p.name, x) == before, (p.name, x)
+                n_refused += 1
+                continue
             assert c.param_set(p.name, x) == _f32(x), (p.name, x)
             assert c.param_get(p.name) == _f32(x), (p.name, x)
             assert c.param_set(p.name, p.default) == _f32(p.default), p.name  # restore
@@ -79,5 +86,11 @@ def test_param_set_enforces_the_tables_ranges(airframe):
     assert c.param_set("QS_IXY", 0.01) == 0.0  # J would not be positive definite
     assert c.param_set("QS_PHYS_RATE", 600.0) == 1000.0  # not a multiple of 250 Hz
     assert c.param_set("QS_CTRL_RATE", 300.0) == 250.0  # not whole microseconds / multiple
-    assert c.param_get("QS_RX_RANGE") == n_refused + 5
+    # the motor lag: 0 or at least one physics step (1 ms at 1 kHz), also when the rate moves
+    assert c.param_set("QS_MOTOR_TAU", 1e-4) == 0.0
+    assert c.param_set("QS_MOTOR_TAU", 0.002) == _f32(0.002)
+    assert c.param_set("QS_PHYS_RATE", 250.0) == 1000.0  # 4 ms step > tau: unstable
+    assert c.param_set("QS_PHYS_RATE", 500.0) == 500.0  # 2 ms step = tau: allowed
+    assert c.param_set("QS_MOTOR_TAU", 0.001) == _f32(0.002)  # now below one step
+    assert c.param_get("QS_RX_RANGE") == n_refused + 8
     assert PARAM_INDEX["QS_MASS"] == 0

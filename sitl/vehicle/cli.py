@@ -11,8 +11,9 @@ and runs until SIGINT / SIGTERM.
 Ports and ids (``protocol/ports.py``): PX4 SITL's numbers for instances 0-9 (local UDP
 ``14580 + I`` -> ``14540 + I`` on the ground host; ``--gcs`` adds ``18570 + I`` -> ``14550``),
 ``25000 + I`` -> ``20000 + I`` from instance 10, ``--base-port B``: ``B + 5000 + I`` ->
-``B + I``; system id ``I + 1``, component 1. Telemetry goes to the configured remote and to
-every peer that sent a valid (with signing: correctly signed) frame.
+``B + I``; system id ``I + 1``, component 1. Telemetry streams go to the configured remote
+and, with signing, to every peer that sent a correctly signed frame; without signing any
+other sender gets only the answers to its requests (no amplification).
 
 Rotor map: rotors numbered as in (3) of the paper (1 front, 2 right, 3 back, 4 left);
 ``HIL_ACTUATOR_CONTROLS.controls[i - 1]`` drives rotor ``i`` unless ``--motor-map a,b,c,d``
@@ -20,7 +21,11 @@ names other channels.
 
 Signing: a 32-byte key as a file (``--signing-key-file F`` or ``QUADSWARM_SIGNING_KEY_FILE``;
 raw, 64 hex digits or base64) or as ``QUADSWARM_SIGNING_KEY``. The vehicle then signs what
-it sends and acts only on correctly signed, fresh frames (``protocol.signing``).
+it sends and acts only on correctly signed, fresh frames (``protocol.signing``); the
+streams' last timestamps are kept across restarts in ``--signing-state FILE`` (default:
+``sitl.vehicle.signing_state``; ``off``: not kept), so a replay after a restart fails.
+Every physical value and rate is checked against the parameter table (``protocol.params``)
+as a PARAM_SET would be: a bad option exits 2 with the reason.
 
 Frames, units, messages, commands and parameters: ``docs/protocol.md``.
 """
@@ -31,6 +36,7 @@ import argparse
 import dataclasses
 import logging
 import math
+import os
 import signal
 import sys
 from collections.abc import Callable
@@ -50,6 +56,7 @@ from sitl.model.state import POS, QUAT
 from sitl.vehicle.config import STATUS_REPORT_S, AirframeConfig, check_config, default
 from sitl.vehicle.loop import EventLoop, Shutdown
 from sitl.vehicle.sched import SCHED_CHOICES, set_scheduling
+from sitl.vehicle.signing_state import default_state_path
 from sitl.vehicle.vehicle import Airframe
 
 log = logging.getLogger("quadswarm.airframe")
@@ -83,6 +90,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key-file", default=None,
                    help="32-byte signing key (raw, hex or base64); also "
                         f"${SIGNING_KEY_FILE_ENV} or ${SIGNING_KEY_ENV}")
+    p.add_argument("--signing-state", default=None, metavar="FILE|off",
+                   help="signing replay state file (last timestamps, kept across restarts; "
+                        "default next to the key file or under $XDG_STATE_HOME/quadswarm)")
     p.add_argument("--home", type=_floats(3), default=None, metavar="LAT,LON,ALT")
     p.add_argument("--motor-map", default=None, metavar="A,B,C,D",
                    help="control channel of paper rotors 1..4 (default 0,1,2,3)")
@@ -123,6 +133,16 @@ def check_spin(spin_us: float) -> None:
         raise ValueError(f"--spin-us {spin_us}: need a finite number >= 0")
 
 
+def _signing_state(a: argparse.Namespace, key: bytes | None, sysid: int) -> str | None:
+    """The signing replay state file (``sitl.vehicle.signing_state``; None: not kept)."""
+    if key is None or a.signing_state == "off":
+        return None
+    if a.signing_state:
+        return a.signing_state
+    key_file = a.signing_key_file or os.environ.get(SIGNING_KEY_FILE_ENV)
+    return str(default_state_path(key_file, key, sysid))
+
+
 def _given(value, otherwise):
     return otherwise if value is None else value
 
@@ -141,10 +161,12 @@ def config_from_args(a: argparse.Namespace, base: AirframeConfig | None = None) 
         x0[QUAT] = quat_from_euler(r[0], r[1], r[2])
     noise = a.imu_noise or (0.0, 0.0)
     i = a.instance
+    key = load_signing_key(a.signing_key_file)
+    sysid = _given(a.sysid, ports.system_id(i))
     cfg = dataclasses.replace(
         base,
         instance=i,
-        sysid=_given(a.sysid, ports.system_id(i)),
+        sysid=sysid,
         bind_host=a.bind_host,
         local_port=_given(a.local_port, plan.offboard_local(i)),
         remote_host=a.ground_host,
@@ -172,7 +194,8 @@ def config_from_args(a: argparse.Namespace, base: AirframeConfig | None = None) 
         resend_ms=a.resend_ms,
         imu_acc_std=noise[0], imu_gyro_std=noise[1], seed=a.seed,
         motor_map=pm.parse_motor_map(a.motor_map),
-        signing_key=load_signing_key(a.signing_key_file),
+        signing_key=key,
+        signing_state_path=_signing_state(a, key, sysid),
         report_s=a.report_s,
         spin_us=a.spin_us,
         sched=a.sched,

@@ -19,7 +19,7 @@ import numpy as np
 
 from protocol import mavlink as pm
 from protocol import ports
-from protocol.params import PARAM_BY_NAME
+from protocol.params import PARAM_BY_NAME, motor_lag_stable
 from sitl.model.state import STATE_SIZE
 
 STATUS_REPORT_S = 5.0
@@ -75,6 +75,7 @@ class AirframeConfig:
     seed: int = 0
     motor_map: tuple[int, int, int, int] = pm.DEFAULT_MOTOR_MAP
     signing_key: bytes | None = None
+    signing_state_path: str | None = None  # signing replay state file (None: not kept)
     report_s: float = STATUS_REPORT_S
     spin_us: float = 0.0
     sched: str = "auto"
@@ -107,26 +108,42 @@ def control_timing(control_rate_hz: float, physics_rate_hz: float) -> Timing:
 
 
 def inertia_ok(J: np.ndarray) -> bool:
-    """The structural check of an inertia matrix: positive definite."""
-    return bool(np.min(np.linalg.eigvalsh(J)) > 0)
+    """The structural check of an inertia matrix: finite, positive definite."""
+    return bool(np.all(np.isfinite(J)) and np.min(np.linalg.eigvalsh(J)) > 0)
 
 
-#: configuration fields checked against the parameter table's range
+def motor_tau_ok(tau_s: float, physics_rate_hz: float) -> bool:
+    """The stability limit of the motor lag at the physics rate
+    (``protocol.params.motor_lag_stable``: 0 or at least one physics step)."""
+    return motor_lag_stable(float(tau_s), float(physics_rate_hz))
+
+
+#: configuration fields checked against the parameter table's range (one table for the
+#: command line, the scenario and PARAM_SET)
 _RANGED = (("mass_kg", "QS_MASS"), ("arm_length_m", "QS_ARM_L"),
            ("yaw_coefficient_m", "QS_YAW_E"), ("rotor_thrust_max_n", "QS_FMAX"),
            ("rotor_thrust_min_n", "QS_FMIN"), ("motor_time_constant_s", "QS_MOTOR_TAU"),
+           ("g_m_s2", "QS_GRAVITY"), ("control_rate_hz", "QS_CTRL_RATE"),
+           ("physics_rate_hz", "QS_PHYS_RATE"),
            ("fs_timeout_s", "QS_FS_TIMEOUT"), ("fs_action", "QS_FS_ACTION"),
            ("resend_ms", "QS_RESEND_MS"), ("imu_acc_std", "QS_IMU_ACC_STD"),
            ("imu_gyro_std", "QS_IMU_GYR_STD"))
+#: inertia matrix elements -> their table rows
+INERTIA_PARAMS = {"QS_IXX": (0, 0), "QS_IYY": (1, 1), "QS_IZZ": (2, 2), "QS_IXY": (0, 1),
+                  "QS_IXZ": (0, 2), "QS_IYZ": (1, 2)}
+
+
+def _check_range(what: str, v: float, param: str) -> None:
+    p = PARAM_BY_NAME[param]
+    if not p.in_range(v):
+        raise ValueError(f"{what} {v:g}: {param} must be in {p.range_text()}")
 
 
 def check_config(cfg: AirframeConfig) -> None:
-    """ValueError naming the first value of ``cfg`` the vehicle would refuse."""
+    """ValueError naming the first value of ``cfg`` the vehicle would refuse (the same
+    table and structural checks as a PARAM_SET)."""
     for name, param in _RANGED:
-        p = PARAM_BY_NAME[param]
-        v = float(getattr(cfg, name))
-        if not p.in_range(v):
-            raise ValueError(f"{name} {v:g}: {param} must be in {p.range_text()}")
+        _check_range(name, float(getattr(cfg, name)), param)
     if not cfg.rotor_thrust_min_n < cfg.rotor_thrust_max_n:
         raise ValueError(f"rotor thrust range [{cfg.rotor_thrust_min_n:g}, "
                          f"{cfg.rotor_thrust_max_n:g}] N: need min < max")
@@ -134,9 +151,13 @@ def check_config(cfg: AirframeConfig) -> None:
     if (J.shape != (3, 3) or not np.all(np.isfinite(J))
             or not np.allclose(J, J.T, rtol=1e-12, atol=1e-15) or not inertia_ok(J)):
         raise ValueError(f"inertia {J.tolist()}: need a symmetric positive definite 3x3")
-    if not math.isfinite(cfg.g_m_s2):
-        raise ValueError(f"gravity {cfg.g_m_s2}: need a finite number")
+    for param, (i, j) in INERTIA_PARAMS.items():
+        _check_range(f"inertia[{i}][{j}]", float(J[i, j]), param)
     control_timing(cfg.control_rate_hz, cfg.physics_rate_hz)
+    if not motor_tau_ok(cfg.motor_time_constant_s, cfg.physics_rate_hz):
+        raise ValueError(f"motor_time_constant_s {cfg.motor_time_constant_s:g}: QS_MOTOR_TAU "
+                         f"must be 0 or >= one physics step ({1 / cfg.physics_rate_hz:g} s) "
+                         "for a stable RK4 motor lag")
     x0 = np.asarray(cfg.initial_state, dtype=float)
     if x0.shape != (STATE_SIZE,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"initial state: need {STATE_SIZE} finite numbers, got {x0.tolist()}")
@@ -145,4 +166,4 @@ def check_config(cfg: AirframeConfig) -> None:
 
 
 __all__ = ["AirframeConfig", "Timing", "STATUS_REPORT_S", "check_config", "control_timing",
-           "default", "inertia_ok"]
+           "default", "inertia_ok", "motor_tau_ok", "INERTIA_PARAMS"]

@@ -49,7 +49,9 @@ class Failsafe:
         v.statustext(M.MAV_SEVERITY_CRITICAL, text)
         # the status change at once, not at the next heartbeat
         for link, _ in v.streams.links:
-            link.send(v.streams.build(v, M.MAVLINK_MSG_ID_HEARTBEAT))
+            msg = v.streams.build_safe(v, M.MAVLINK_MSG_ID_HEARTBEAT, link)
+            if msg is not None:
+                link.send(msg)
 
     def clear(self, v: Airframe) -> None:
         """A valid command came: the failsafe ends."""

@@ -6,7 +6,8 @@ skips the wake-up of a blocking wait for us and for the ground's send. Real time
 steps at the wall clock's pace (``Airframe.step_realtime``), sleeping the last
 milliseconds (poll()'s milliseconds are too coarse). Wall-clock duties (:meth:`timers`):
 wall streams, idle telemetry before the start, the lockstep re-send, the failsafe, the
-dropped-input report, peer expiry and the background name lookups.
+dropped-input report, peer expiry, the signing replay state's periodic save and the
+background name lookups.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ log = logging.getLogger("quadswarm.airframe")
 
 _yield = getattr(os, "sched_yield", lambda: time.sleep(0))
 RECV_SIZE = 8192
+TIMER_RETRY_S = 0.01  # after an error in the wall-clock duties, try again this soon
 
 
 class Shutdown(Exception):
@@ -73,6 +75,8 @@ class EventLoop:
             self._report()
             for link in v.links:
                 link.expire_peers(now)
+        if v.signing_state is not None:
+            v.signing_state.maybe_save(now)
         if now >= self.next_resolve:
             self.next_resolve = now + RESOLVE_RETRY_S
             for link in v.links:
@@ -81,6 +85,18 @@ class EventLoop:
         if any(link.unresolved for link in v.links):
             nxt = min(nxt, self.next_resolve)
         return min(nxt, v.streams.next_wall_due(now))
+
+    def _timers_guarded(self, now: float) -> float:
+        """:meth:`timers`; an error there (a bug, a message that cannot be sent) is logged
+        and counted (QS_TX_ERROR), never the end of the vehicle."""
+        try:
+            return self.timers(now)
+        except Shutdown:
+            raise
+        except Exception:  # noqa: BLE001 - the vehicle must not die of one message
+            log.exception("error in the wall-clock duties")
+            self.v.count("QS_TX_ERROR")
+            return now + TIMER_RETRY_S
 
     def _report(self) -> None:
         """A STATUSTEXT and a log line while the dropped-input count grows."""
@@ -141,7 +157,7 @@ class EventLoop:
             if v.lockstep and v.started:
                 deadline = min(deadline, v.last_emit_wall + v.resend_s)
             if now >= deadline or not v.lockstep:
-                deadline = self.timers(now)
+                deadline = self._timers_guarded(now)
             nxt = deadline
             if v.started and not v.lockstep:
                 nxt = min(nxt, v.rt_next)

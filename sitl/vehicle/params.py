@@ -5,7 +5,8 @@ is bound to where its value lives (``_GET``) and, when writable, to its effect (
 A PARAM_SET is refused (counted in QS_RX_RANGE, answered with the unchanged value, a
 STATUSTEXT and a log line) when the parameter is read-only, the value is outside the
 table's range, or a structural check fails: inertia positive definite, QS_FMIN < QS_FMAX,
-the rate rule (``sitl.vehicle.config.control_timing``) and rates only before the start.
+the rate rule (``sitl.vehicle.config.control_timing``), rates only before the start, and
+QS_MOTOR_TAU 0 or at least one physics step (checked again when QS_PHYS_RATE changes).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING
 
 from protocol.mavlink import M
 from protocol.params import COUNTER_NAMES, PARAMS, ParamDef, param_id_bytes
-from sitl.vehicle.config import inertia_ok
+from sitl.vehicle.config import INERTIA_PARAMS, inertia_ok, motor_tau_ok
 
 if TYPE_CHECKING:
     from sitl.vehicle.vehicle import Airframe
@@ -51,8 +52,7 @@ _GET: dict[str, Callable[[Airframe], float]] = {
     "QS_STEP": lambda v: v.k,
     "QS_CRASHED": lambda v: int(v.crashed),
 }
-_INERTIA = {"QS_IXX": (0, 0), "QS_IYY": (1, 1), "QS_IZZ": (2, 2), "QS_IXY": (0, 1),
-            "QS_IXZ": (0, 2), "QS_IYZ": (1, 2)}
+_INERTIA = INERTIA_PARAMS
 
 
 def _set_inertia(name: str) -> Callable[[Airframe, float], bool]:
@@ -104,12 +104,21 @@ def _set_rate(name: str) -> Callable[[Airframe, float], bool]:
         t = v.timing
         ctrl = x if name == "QS_CTRL_RATE" else t.control_rate_hz
         phys = x if name == "QS_PHYS_RATE" else t.physics_rate_hz
+        if not motor_tau_ok(v.body.tau[0], phys):  # the motor lag must stay stable
+            return False
         try:
             v.set_rates(ctrl, phys)
         except ValueError:
             return False
         return True
     return setter
+
+
+def _set_motor_tau(v: Airframe, x: float) -> bool:
+    if not motor_tau_ok(x, v.timing.physics_rate_hz):
+        return False
+    v.body.tau[0] = x
+    return True
 
 
 def _set_resend(v: Airframe, x: float) -> bool:
@@ -127,7 +136,7 @@ _SET: dict[str, Callable[[Airframe, float], bool]] = {
     "QS_FMAX": _set_fmax,
     "QS_FMIN": _set_fmin,
     "QS_REVERSIBLE": _set_attr(lambda v: v.body, "reversible", lambda x: x == 1.0),
-    "QS_MOTOR_TAU": _set_item(lambda v: v.body.tau, 0),
+    "QS_MOTOR_TAU": _set_motor_tau,
     "QS_CTRL_RATE": _set_rate("QS_CTRL_RATE"),
     "QS_PHYS_RATE": _set_rate("QS_PHYS_RATE"),
     "QS_FS_TIMEOUT": _set_attr(lambda v: v.failsafe, "timeout_s"),

@@ -14,10 +14,18 @@ from sitl.model.dynamics import hover_thrust_n, rk4_step
 from sitl.model.state import QUAT, RATE, VEL, Z
 from sitl.vehicle.config import AirframeConfig
 
+#: a state or rotor thrust this large (or NaN, infinite) has diverged: a crash. Far beyond
+#: any flight (1e15 m, m/s, rad/s, N) and far inside float32 telemetry (3.4e38).
+STATE_LIMIT = 1e15
+#: what :func:`advance` returns
+FLYING, GROUND_CONTACT, NONFINITE = 0, 1, 2
+
 
 @njit(cache=True)
 def advance(X, motor, cmd, P, frozen, nsub):
-    """``nsub`` RK4 steps of ``sitl.model.dynamics.rk4_step`` in place; True on ground contact.
+    """``nsub`` RK4 steps of ``sitl.model.dynamics.rk4_step`` in place: FLYING, or
+    GROUND_CONTACT (z <= 0) or NONFINITE (a value NaN, infinite or >= STATE_LIMIT in
+    magnitude: the step is not taken, X keeps the last finite state) on the step it happens.
 
     ``P`` packs the parameters (few arguments: numba's call overhead grows with them):
     ``[dt, g, mass, L, E, tau, J (9), Jinv (9)]``.
@@ -28,12 +36,20 @@ def advance(X, motor, cmd, P, frozen, nsub):
     Jinv = P[15:24].reshape((1, 3, 3))
     for _ in range(nsub):
         Xn, Mn = rk4_step(X, motor, cmd, dt, mass, J, Jinv, L, E, tau, g, frozen)
+        for i in range(Xn.shape[1]):
+            if not abs(Xn[0, i]) < STATE_LIMIT:  # also true for NaN
+                frozen[0] = True
+                return NONFINITE
+        for i in range(4):
+            if not abs(Mn[0, i]) < STATE_LIMIT:
+                frozen[0] = True
+                return NONFINITE
         X[:, :] = Xn
         motor[:, :] = Mn
         if not frozen[0] and X[0, Z] <= 0.0:
             frozen[0] = True
-            return True
-    return False
+            return GROUND_CONTACT
+    return FLYING
 
 
 class Body:
@@ -70,8 +86,8 @@ class Body:
         advance(self.X.copy(), self.motor.copy(), self.cmd.copy(), self.pack(),
                 self.frozen.copy(), 0)
 
-    def advance(self, nsub: int) -> bool:
-        """``nsub`` physics steps; True on the step of ground contact."""
+    def advance(self, nsub: int) -> int:
+        """``nsub`` physics steps: FLYING, GROUND_CONTACT or NONFINITE (:func:`advance`)."""
         return advance(self.X, self.motor, self.cmd, self.P, self.frozen, nsub)
 
     def set_inertia(self, J: np.ndarray) -> None:
@@ -100,6 +116,14 @@ class Body:
         self.motor[:] = 0.0
         self.cmd[:] = 0.0
 
+    def hold_still(self) -> None:
+        """After a non-finite state: the last finite state, still, rotors off."""
+        x = self.X[0]
+        x[VEL] = 0.0
+        x[RATE] = 0.0
+        self.motor[:] = 0.0
+        self.cmd[:] = 0.0
+
     def hover_thrust(self) -> float:
         """Per-rotor thrust that holds the aircraft (within the rotor range)."""
         f = hover_thrust_n(float(self.mass[0]), self.g)
@@ -116,4 +140,4 @@ class Body:
         return 2 * (x * z - w * y) * g, 2 * (y * z + w * x) * g, (w * w - x * x - y * y + z * z) * g
 
 
-__all__ = ["Body", "advance"]
+__all__ = ["Body", "advance", "STATE_LIMIT", "FLYING", "GROUND_CONTACT", "NONFINITE"]

@@ -5,11 +5,14 @@ intervals) are paced by simulation time and sent with the step telemetry; before
 starts they go out on the wall clock at most every QS_RESEND_MS. Wall streams
 (``WALL_STREAMS``: HEARTBEAT, SYS_STATUS, SYSTEM_TIME) are paced by the wall clock. Each
 link has its own intervals (:class:`StreamSchedule`, set by SET_MESSAGE_INTERVAL); the GCS
-link's defaults are lower (``GCS_STEP_STREAMS``). Message contents: ``docs/protocol.md``.
+link's defaults are lower (``GCS_STEP_STREAMS``). A message the state cannot be put into
+(a float32 overflow, an integer field out of range) is counted (QS_TX_ERROR) and skipped,
+never raised. Message contents: ``docs/protocol.md``.
 """
 
 from __future__ import annotations
 
+import struct
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -137,6 +140,15 @@ class Streams:
             return pm.autopilot_version(v.sysid)
         return None
 
+    def build_safe(self, v: Airframe, msgid: int, link: MavlinkLink):
+        """:meth:`build`, or None when the state cannot be put into the message (counted
+        as a send error of ``link``, never raised)."""
+        try:
+            return self.build(v, msgid)
+        except (struct.error, OverflowError, ValueError, TypeError) as exc:
+            link.tx_failed(exc)
+            return None
+
     def emit_step(self, v: Airframe) -> None:
         """Telemetry of the current step: every step stream due at ``t_us``."""
         self.update(v)
@@ -153,13 +165,18 @@ class Streams:
                 due[sid] = nxt if nxt > t else t + max(iv, 1)
                 if sid == _ODO_ID:
                     if odo is None:
-                        odo = odometry_payload(t, self.conv)  # the per-step fast path
+                        try:
+                            odo = odometry_payload(t, self.conv)  # the per-step fast path
+                        except (struct.error, OverflowError, ValueError, TypeError) as exc:
+                            link.tx_failed(exc)
+                            continue
                     link.send_payload(_ODO_ID, _ODO_EXTRA, odo)
                     continue
                 msg = built.get(sid)
                 if msg is None:
-                    msg = built[sid] = self.build(v, sid)
-                link.send(msg)
+                    msg = built[sid] = self.build_safe(v, sid, link)
+                if msg is not None:
+                    link.send(msg)
 
     def start(self, t_us: int) -> None:
         """The clock starts: every step stream is due now."""
@@ -183,8 +200,9 @@ class Streams:
                 s.idle_due[sid] = now_us + iv
                 msg = built.get(sid)
                 if msg is None:
-                    msg = built[sid] = self.build(v, sid)
-                link.send(msg)
+                    msg = built[sid] = self.build_safe(v, sid, link)
+                if msg is not None:
+                    link.send(msg)
 
     def wall_tick(self, v: Airframe, now: float) -> None:
         """The wall streams that are due."""
@@ -195,7 +213,9 @@ class Streams:
                 if iv < 0 or now_us < s.due[sid]:
                     continue
                 s.due[sid] = now_us + iv
-                link.send(self.build(v, sid))
+                msg = self.build_safe(v, sid, link)
+                if msg is not None:
+                    link.send(msg)
 
     def next_wall_due(self, now: float) -> float:
         """The monotonic time the next wall stream is due (inf: none on)."""
@@ -211,7 +231,9 @@ class Streams:
         """Lockstep, no command came: the step's ODOMETRY again."""
         for link, s in self.links:
             if s.interval[_ODO_ID] >= 0:
-                link.send(self.tel.odometry(v.t_us, self.conv))
+                msg = self.build_safe(v, _ODO_ID, link)
+                if msg is not None:
+                    link.send(msg)
 
     def send_all(self, msg) -> None:
         """One message on every link (status text, heartbeat on a status change)."""

@@ -13,8 +13,12 @@ real time physics is paced by the wall clock, commands are applied as they arriv
 (``failsafe`` on command loss). Either way the clock does not start before the first arm or
 actuator command. Thrust is applied only while the vehicle is armed *and* the command
 carries the armed flag. After ground contact (z <= 0) the vehicle stays down, disarmed,
-CRITICAL, and keeps reporting. Bad input is dropped and counted (QS_RX_*). The protocol
-in full: ``docs/protocol.md``.
+CRITICAL, and keeps reporting; a non-finite or diverged state (``physics.STATE_LIMIT``) is a
+crash too (QS_NONFINITE): the last finite state is kept and reported. Bad input is dropped
+and counted (QS_RX_*); a message that cannot be packed is counted (QS_TX_ERROR), never
+raised. Telemetry streams go to the configured remote and, with signing, to peers whose
+frames passed the signature check; without signing a sender gets only the answers to its
+requests. The protocol in full: ``docs/protocol.md``.
 """
 
 from __future__ import annotations
@@ -32,7 +36,8 @@ from sitl.vehicle import commands
 from sitl.vehicle.config import AirframeConfig, Timing, control_timing
 from sitl.vehicle.failsafe import Failsafe
 from sitl.vehicle.params import ParamServer
-from sitl.vehicle.physics import Body
+from sitl.vehicle.physics import FLYING, NONFINITE, Body
+from sitl.vehicle.signing_state import SigningState
 from sitl.vehicle.streams import GCS_STEP_STREAMS, STEP_STREAMS, Streams
 
 log = logging.getLogger("quadswarm.airframe")
@@ -47,6 +52,7 @@ _REFUSED = {"garbage": "QS_RX_GARBAGE", "truncated": "QS_RX_TRUNC", "crc": "QS_R
             "unknown": "QS_RX_UNKNOWN", "flags": "QS_RX_GARBAGE", "decode": "QS_RX_CRC",
             "unsigned": "QS_RX_UNSIGNED", "badsig": "QS_RX_BADSIG", "replay": "QS_RX_REPLAY"}
 RESOLVE_FIRST_WAIT_S = 0.5
+TX_ERRORS_LOGGED = 10  # the first few send errors are logged, all are counted
 
 
 class Airframe:
@@ -69,6 +75,9 @@ class Airframe:
         self.spin_s = cfg.spin_us / 1e6
         self.links: list[MavlinkLink] = []
         self.verifier = StreamVerifier(self.key) if self.key is not None else None
+        self.signing_state = (SigningState(cfg.signing_state_path, self.verifier)
+                              if self.verifier is not None and cfg.signing_state_path
+                              else None)
         self.counters = dict.fromkeys(COUNTER_NAMES, 0)
         self.k = 0  # control step
         self.t_us = 0  # simulation time of step k
@@ -98,25 +107,29 @@ class Airframe:
         if cfg.gcs:
             self._open_link("gcs", cfg.gcs_local_port,
                             (cfg.gcs_remote_host, cfg.gcs_remote_port), GCS_STEP_STREAMS, 1)
+        if self.signing_state is not None:
+            self.signing_state.open()
         self.body.compile()
 
     def _open_link(self, name: str, port: int, peer: tuple[str, int] | None,
                    step_streams: dict, link_id: int) -> None:
         link = MavlinkLink(udp_socket(self.cfg.bind_host, port), self.sysid, self.compid,
                            key=self.key, link_id=link_id, name=name, verifier=self.verifier,
-                           on_refused=self._refused)
+                           on_refused=self._refused, on_tx_error=self._tx_error)
         self.links.append(link)
         self.streams.add_link(link, step_streams, self.period_us)
         if peer is not None:
             link.resolve_in_background(peer[0], int(peer[1]), RESOLVE_FIRST_WAIT_S)
             if link.unresolved:
                 log.warning("%s link: %s does not resolve yet; looking it up every %g s, "
-                            "answering any peer that writes meanwhile", name, peer[0],
-                            RESOLVE_RETRY_S)
+                            "answering requests meanwhile", name, peer[0], RESOLVE_RETRY_S)
 
     def close(self) -> None:
+        """Close the links; save the signing replay state (a clean end)."""
         for link in self.links:
             link.close()
+        if self.signing_state is not None:
+            self.signing_state.save(clean=True)
 
     def ready_line(self) -> str:
         parts = [f"quadswarm-airframe ready instance={self.cfg.instance}",
@@ -148,6 +161,13 @@ class Airframe:
         if name is not None:
             self.count(name)
 
+    def _tx_error(self, exc: Exception) -> None:
+        """A message that could not be built or packed (e.g. a float32 overflow): counted
+        in QS_TX_ERROR and logged (the first few), never raised."""
+        self.count("QS_TX_ERROR")
+        if self.counters["QS_TX_ERROR"] <= TX_ERRORS_LOGGED:
+            log.error("telemetry not sent: %s: %s", type(exc).__name__, exc)
+
     def statustext(self, severity: int, text: str) -> None:
         self.streams.send_all(pm.statustext(severity, text))
 
@@ -170,17 +190,26 @@ class Airframe:
                  "lockstep" if self.lockstep else "real time")
 
     def physics(self, nsub: int) -> None:
-        if self.crashed:
+        if self.crashed:  # down (or diverged): the state stays as it is
             self.body.cmd[0, :] = 0.0
-        if self.body.advance(nsub):
-            self._crash()
+            return
+        outcome = self.body.advance(nsub)
+        if outcome != FLYING:
+            self._crash(outcome)
 
-    def _crash(self) -> None:
+    def _crash(self, outcome: int) -> None:
+        """Ground contact, or a non-finite state (counted in QS_NONFINITE: the last finite
+        state is kept and reported): disarmed, CRITICAL, no more integration."""
         self.crashed = True
         self.armed = False
         self.failsafe.active = False
-        self.body.rest_on_ground()
-        text = f"crash: ground contact at t={self.t_us / 1e6:.3f} s"
+        if outcome == NONFINITE:
+            self.count("QS_NONFINITE")
+            self.body.hold_still()
+            text = f"crash: non-finite state at t={self.t_us / 1e6:.3f} s"
+        else:
+            self.body.rest_on_ground()
+            text = f"crash: ground contact at t={self.t_us / 1e6:.3f} s"
         log.error(text)
         self.statustext(M.MAV_SEVERITY_CRITICAL, text)
 
@@ -210,22 +239,25 @@ class Airframe:
 
     # -- input ----------------------------------------------------------------------------
     def on_datagram(self, link: MavlinkLink, data: bytes, addr: tuple[str, int]) -> None:
+        """One datagram. With signing a sender whose frame passed the signature check
+        becomes a telemetry peer; without, nobody does (only the configured remote gets the
+        streams; a request is answered to the address that asked, ``commands``)."""
         if self.key is None:
             t = fast_hil_actuator_controls(data)  # the per-step command, quickly
             if t is not None:
-                link.add_peer(addr, time.monotonic())
                 if self.on_actuators(t):
                     self.count("QS_RX_OK")
                 return
         for frame in link.frames(data):
-            link.add_peer(addr, time.monotonic())
+            if self.key is not None:
+                link.add_peer(addr, time.monotonic())
             if frame.msgid == _HIL_ID:
                 ok = self.on_actuators(_hil_fields(frame))
             else:
                 msg = link.decode(frame)
                 if msg is None:
                     continue
-                ok = commands.on_message(self, link, msg, frame.sysid, frame.compid)
+                ok = commands.on_message(self, link, msg, frame.sysid, frame.compid, addr)
             if ok:
                 self.count("QS_RX_OK")
 
