@@ -10,7 +10,7 @@ import pytest
 
 from ground.cli import main
 from ground.scenario.checks import check_scenario, run_duration_s
-from ground.scenario.loader import load_scenario
+from ground.scenario.loader import load_scenario, with_overrides
 from ground.scenario.model import AIRFRAME_PROCESS_MB, MAX_AIRCRAFT, ScenarioError
 
 BAD_DURATIONS = ["nan", "-1", "inf", "0", "-inf", "abc"]
@@ -138,3 +138,22 @@ def test_library_durations_are_checked():
 
     with pytest.raises(ScenarioError):
         run_fixed_step(s, duration_s=math.nan)
+
+
+@pytest.mark.parametrize("key, value, why", [
+    ("motor_time_constant_s", 1e-5, "shorter than one physics step"),
+    ("arm_length_m", 1e30, "QS_ARM_L"),
+    ("rotor_thrust_max_n", 5000.0, "QS_FMAX"),
+])
+def test_a_scenario_the_airframes_would_refuse_is_refused_on_load(tmp_path, key, value, why):
+    """The scenario checks use the vehicle's table (protocol.params): a swarm the airframe
+    processes would refuse at start-up never starts."""
+    from sitl.model.airframe import AirframeParams
+
+    s = load_scenario("paper")
+    af = s.airframes[0]
+    bad = AirframeParams(**{**{f: getattr(af, f) for f in af.__dataclass_fields__},
+                            key: value})
+    with pytest.raises(ScenarioError) as e:
+        check_scenario(with_overrides(s, airframes=(bad, *s.airframes[1:])))
+    assert e.value.key.endswith(key) and why in str(e.value)

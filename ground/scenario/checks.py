@@ -22,6 +22,7 @@ from ground.scenario.model import (
 )
 from ground.scenario.references import SwarmReference
 from ground.scenario.trajectories import sup_vertical_acceleration
+from protocol.params import PARAM_BY_NAME, motor_lag_stable
 from sitl.model.airframe import ROTOR_MODELS
 
 
@@ -74,6 +75,37 @@ def run_duration_s(s: Scenario, duration_s: float | None) -> float:
         raise ScenarioError(s.source, "duration_s", f"{_fmt(T)} s is shorter than one "
                             f"control period (1/{_fmt(s.control_rate_hz)} Hz)")
     return T
+
+
+#: scenario airframe keys and the vehicle parameter whose range (protocol.params) they obey
+_VEHICLE_PARAMS = (("mass_kg", "QS_MASS"), ("arm_length_m", "QS_ARM_L"),
+                   ("yaw_coefficient_m", "QS_YAW_E"), ("rotor_thrust_max_n", "QS_FMAX"),
+                   ("rotor_thrust_min_n", "QS_FMIN"), ("motor_time_constant_s", "QS_MOTOR_TAU"))
+_INERTIA_PARAMS = (((0, 0), "QS_IXX"), ((1, 1), "QS_IYY"), ((2, 2), "QS_IZZ"),
+                   ((0, 1), "QS_IXY"), ((0, 2), "QS_IXZ"), ((1, 2), "QS_IYZ"))
+
+
+def _check_vehicle_limits(f, k: str, af, physics_rate_hz: float) -> None:
+    """The vehicle's own table of physical ranges and stability limits (the one the
+    airframe process enforces at start-up), so a scenario the airframes would refuse is
+    refused here, before anything starts."""
+    for key, name in _VEHICLE_PARAMS:
+        p = PARAM_BY_NAME[name]
+        v = float(getattr(af, key))
+        if not p.in_range(v):
+            raise ScenarioError(f, f"{k}.{key}",
+                                f"must be in {p.range_text()} ({name}), got {_fmt(v)}")
+    J = np.asarray(af.inertia_kg_m2, dtype=float)
+    for (r, c), name in _INERTIA_PARAMS:
+        p = PARAM_BY_NAME[name]
+        if not p.in_range(float(J[r, c])):
+            raise ScenarioError(f, f"{k}.inertia_kg_m2", f"J[{r},{c}] must be in {p.range_text()} "
+                    f"({name}), got {_fmt(float(J[r, c]))}")
+    tau = float(af.motor_time_constant_s)
+    if af.model != "ideal" and not motor_lag_stable(tau, physics_rate_hz):
+        raise ScenarioError(f, f"{k}.motor_time_constant_s",
+                f"{_fmt(tau)} s is shorter than one physics step at {_fmt(physics_rate_hz)} Hz "
+                "(RK4's motor lag needs tau = 0 or tau >= dt: QS_MOTOR_TAU)")
 
 
 def check_scenario(s: Scenario) -> None:
@@ -151,8 +183,9 @@ def check_scenario(s: Scenario) -> None:
                 f"{_fmt(af.rotor_thrust_max_n)} <= {_fmt(af.rotor_thrust_min_n)}",
             )
         if not (math.isfinite(af.motor_time_constant_s) and af.motor_time_constant_s >= 0):
-            raise E(f, f"{k}.motor_time_constant_s",
+            raise ScenarioError(f, f"{k}.motor_time_constant_s",
                     f"must be >= 0, got {_fmt(af.motor_time_constant_s)}")
+        _check_vehicle_limits(f, k, af, s.physics_rate_hz)
     for i, x in enumerate(s.initial, 1):
         k = f"aircraft[{i}]"
         for name, shape in (("position_m", (3,)), ("velocity_m_s", (3,)),
