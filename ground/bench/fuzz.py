@@ -295,6 +295,20 @@ def _link_counts(out: Path, key: str) -> dict[str, int]:
     return {k: int(v.get(key, 0)) for k, v in link.items() if isinstance(v, dict)}
 
 
+def _failure(out: Path) -> str:
+    """Why a fuzzed run did not end cleanly: the launcher's reason and the ground's last
+    log lines."""
+    try:
+        reason = json.loads((out / "run.json").read_text()).get("reason")
+    except (OSError, ValueError):
+        reason = "no run.json"
+    try:
+        tail = (out / "logs" / "ground.out").read_text().strip().splitlines()[-3:]
+    except OSError:
+        tail = []
+    return f"{reason}; " + " | ".join(tail)
+
+
 def fuzz_ground(frames: int, *, signed: bool = True, seed: int = 0,
                 scenario: str = GROUND_SCENARIO, duration_s: float = GROUND_DURATION_S) -> dict:
     """Fuzz the ground agents of live lockstep runs with ``frames`` frames (module
@@ -314,6 +328,7 @@ def fuzz_ground(frames: int, *, signed: bool = True, seed: int = 0,
                                target_sysid=ports.GROUND_SYSTEM_ID, key=key, seed=seed + i)
                    for i in range(n)]
         sent = runs = crashes = differing = refused = wrong_address = spoofed = captured = 0
+        failures: list[str] = []
         wall = 0.0
         while sent < frames and runs < MAX_GROUND_RUNS:
             out = d / f"fuzzed-{runs}"
@@ -324,6 +339,8 @@ def fuzz_ground(frames: int, *, signed: bool = True, seed: int = 0,
             captured += r["captured"]
             wall += r["wall_s"]
             crashes += r["rc"] != 0
+            if r["rc"] != 0:
+                failures.append(_failure(out))
             log = out / "log.csv"
             differing += not (log.exists() and log.read_bytes() == clean_log)
             refused += sum(_link_counts(out, "mavlink_bad_dropped").values())
@@ -338,7 +355,7 @@ def fuzz_ground(frames: int, *, signed: bool = True, seed: int = 0,
             "datagrams_sent": sum(f.datagrams for f in fuzzers), "wall_s": round(wall, 3),
             "frames_per_s": round(sent / wall) if wall else 0, "runs": runs,
             "spoofed_datagrams": spoofed, "genuine_frames_captured": captured,
-            "crashes": crashes,
+            "crashes": crashes, "failures": failures,
             # a forgery the ground took shows in its log (no count of what it took is kept)
             "accepted_forgeries": differing if signed else None,
             "state_unchanged": differing == 0 and crashes == 0, "runs_differing": differing,

@@ -3,8 +3,12 @@
 :class:`Agent` owns one :class:`protocol.link.MavlinkLink` (UDP ``14540 + I``, PX4's offboard
 port; ``protocol.ports``). It keeps only frames whose source system is its airframe (others
 are counted), is pinned to the airframe's address from the first frame it hears (the link's
-default peer; with signing, the first authenticated frame): datagrams from any other
-address are dropped and counted, they never re-point it. In lockstep it takes only the
+default peer). Without signing, datagrams from any other address are dropped and counted,
+they never re-point it. With signing the signature is the protection: an authenticated
+frame of the airframe (fresh timestamp) from another address re-points it (counted), so a
+genuine frame that an on-path attacker replays from elsewhere before the original arrives
+(e.g. the original lost in a flood) cannot lock the agent onto the attacker's address for
+good; the next genuine frame moves it back. In lockstep it takes only the
 telemetry of the step it waits for (``time_usec`` of the current step + the airframe's
 control period, or the current step's re-send); any other time is dropped and counted, so
 a forged ``time_usec = 1e15`` cannot end a run. It reads the airframe's physical parameters
@@ -50,6 +54,7 @@ class LinkStats:
     odometry_rx: int = 0
     odometry_skipped: int = 0  # real time: superseded by newer telemetry in the same read
     wrong_address: int = 0  # datagrams from an address other than the pinned airframe's
+    repointed: int = 0  # signed links: the airframe's authenticated frames from a new address
     odometry_out_of_step: int = 0  # lockstep: ODOMETRY of a step not waited for
     commands_tx: int = 0
     command_resends: int = 0
@@ -135,8 +140,9 @@ class Agent:
                 return out
             data, addr = got
             pinned = link.default_peer
-            if pinned is not None and addr != pinned:
-                stats.wrong_address += 1  # never re-points the link (module docstring)
+            moved = pinned is not None and addr != pinned
+            if moved and fast:
+                stats.wrong_address += 1  # unsigned: never re-points the link
                 continue
             if fast:
                 odo = fast_odometry(data)  # the per-step message, without pymavlink
@@ -156,10 +162,15 @@ class Agent:
                 m = link.decode(frame)
                 if m is None:
                     continue
-                if pinned is None:  # checked (with signing: authenticated) frame
+                if pinned is None or moved:  # checked (with signing: authenticated) frame
+                    if moved:
+                        stats.repointed += 1
+                        moved = False
                     link.set_default_peer(pinned := addr)
                 stats.mavlink_rx += 1
                 out.append(m)
+            if moved:
+                stats.wrong_address += 1  # nothing authenticated came from there
 
     def refused(self) -> int:
         """Datagram parts the link refused (junk, signing, decode, socket errors)."""

@@ -178,7 +178,7 @@ def link_statistics(agents: list[Agent]) -> dict[str, dict]:
             "odometry_received": st.odometry_rx, "odometry_skipped": st.odometry_skipped,
             "commands_sent": st.commands_tx,
             "command_resends": st.command_resends,
-            "wrong_address_dropped": st.wrong_address,
+            "wrong_address_dropped": st.wrong_address, "peer_repointed": st.repointed,
             "odometry_out_of_step": st.odometry_out_of_step,
             "airframe_counters": st.airframe}
     return link

@@ -212,11 +212,18 @@ class GroundService:
                 for m in msgs:
                     self._on_mavlink(agent, m)
         _arrived, departed = self.bus.membership_changes()
+        # Once every agent here has reached the last step, the others leaving is the end of
+        # the run (a process that finished first), not a departure in flight.
+        flown = all(a.done or a.time_s >= self.duration - 1e-9 for a in self.agents)
         for aid in departed:
-            if aid not in self.by_id:
-                log.warning("aircraft %d's agent departed (liveliness lost)", aid)
-                self.members.drop(aid, wall_s=now, via="liveliness",
-                                  step=max((a.step for a in self.agents), default=-1))
+            if aid in self.by_id:
+                continue
+            if flown:
+                log.info("aircraft %d's agent left after the last step", aid)
+                continue
+            log.warning("aircraft %d's agent departed (liveliness lost)", aid)
+            self.members.drop(aid, wall_s=now, via="liveliness",
+                              step=max((a.step for a in self.agents), default=-1))
 
     def _on_mavlink(self, agent: Agent, m) -> None:
         t = m.get_type()
