@@ -24,6 +24,7 @@ the vehicle's layer.
 from __future__ import annotations
 
 import os
+import random
 import select
 import signal
 import socket
@@ -266,6 +267,29 @@ class AirframeProcess:
                 self.proc.wait(timeout)
         self.client.close()
         return self.proc.returncode
+
+
+def free_base_port(n: int, host: str = "127.0.0.1") -> int:
+    """A ``--base-port`` B whose ground ports B + I and airframe ports
+    B + BASE_LOCAL_OFFSET + I (``protocol.ports``) are all free on ``host`` for I < n:
+    other runs on the machine may hold the default ports."""
+    r = random.Random()
+    for _ in range(200):
+        base = r.randint(30000, 33500)
+        socks: list[socket.socket] = []
+        try:
+            for p in [base + i for i in range(n)] + \
+                     [base + ports.BASE_LOCAL_OFFSET + i for i in range(n)]:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind((host, p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no free range of {n} base ports on {host}")
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import socket
 import struct
@@ -26,29 +25,11 @@ from ground.output.log import Log, read_log
 from ground.scenario.loader import load_scenario
 from ground.sim.fixed_step import run_fixed_step
 from ground.sim.metrics import SUMMARY_KEYS
+from sitl.pytest_plugin import free_base_port
 
 pytestmark = pytest.mark.system
 
 PY = sys.executable
-
-
-def _free_base(n: int) -> int:
-    """A base port B with B+I and B+5000+I free for I < n (the --base-port scheme)."""
-    for _ in range(200):
-        b = random.randint(30000, 31500)
-        try:
-            socks = []
-            for p in [b + i for i in range(n)] + [b + 5000 + i for i in range(n)]:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                s.bind(("127.0.0.1", p))
-                socks.append(s)
-            for s in socks:
-                s.close()
-            return b
-        except OSError:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
 
 
 def _free_tcp() -> int:
@@ -102,7 +83,7 @@ class Swarm:
         self.tmp = tmp
         self.scenario = scenario
         self.n = n
-        self.base = _free_base(n)
+        self.base = free_base_port(n)
         self.zenoh = f"tcp/127.0.0.1:{_free_tcp()}"
         self.procs: list[subprocess.Popen] = []
 
@@ -162,7 +143,7 @@ def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path, spin):
     distributed lockstep run equals the in-process fixed-step run up to the float32 wire,
     whether the processes busy-poll for their datagrams (the default) or block."""
     out = tmp_path / "run"
-    base = _free_base(6)
+    base = free_base_port(6)
     proc = subprocess.run([PY, "-m", "ground.cli", "run", "--scenario", "paper", "--out",
                            str(out), "--duration", "6", "--base-port", str(base), "--quiet",
                            "--timeout", "400", *([] if spin is None else ["--spin-us", spin])],

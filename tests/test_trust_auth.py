@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
-import socket
 import stat
 import subprocess
 import sys
@@ -28,6 +26,7 @@ from ground.ops import secrets as S
 from ground.ops.launcher import QUADSWARM, free_tcp_port
 from ground.service.bus import SwarmBus, ZenohOptions
 from protocol.zenoh_schema import encode_state, state_key
+from sitl.pytest_plugin import free_base_port
 
 REPO = Path(__file__).resolve().parents[1]
 #: simulated seconds of the attacked runs (short: each run is a handful of processes)
@@ -194,32 +193,12 @@ def test_the_deployment_router_enforces_the_ground_users_aircraft(tmp_path: Path
 # -- live runs attacked over Zenoh ------------------------------------------------------------
 
 
-def _free_base(n: int = 6) -> int:
-    """A base port B with B+I and B+5000+I free for I < n (the --base-port scheme): other
-    runs on the machine may hold the default ports."""
-    for _ in range(200):
-        b = random.randint(32000, 33500)
-        socks: list[socket.socket] = []
-        try:
-            for p in [b + i for i in range(n)] + [b + 5000 + i for i in range(n)]:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return b
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
-
-
 def _run(out: Path, *extra: str, scenario: str = "paper",
          duration: float = ATTACK_DURATION_S, env: dict | None = None,
          timeout_s: float = 240.0) -> subprocess.CompletedProcess:
     return subprocess.run([*QUADSWARM, "run", "--scenario", scenario, "--duration",
                            f"{duration:g}", "--out", str(out), "--quiet",
-                           "--base-port", str(_free_base()), *extra],
+                           "--base-port", str(free_base_port(6)), *extra],
                           cwd=REPO, capture_output=True, text=True, timeout=timeout_s,
                           env=env)
 
@@ -350,7 +329,7 @@ def test_sigterm_to_the_launcher_leaves_no_finished_summary_and_no_secrets(
     out = tmp_path / "out"
     env = {**os.environ, "TMPDIR": str(tmpdir)}
     p = subprocess.Popen([*QUADSWARM, "run", "--scenario", "paper", "--duration", "600",
-                          "--out", str(out), "--quiet", "--base-port", str(_free_base())],
+                          "--out", str(out), "--quiet", "--base-port", str(free_base_port(6))],
                          cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True)
     try:

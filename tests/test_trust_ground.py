@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import socket
 import struct
@@ -32,6 +31,7 @@ from protocol import mavlink as pm
 from protocol.link import MavlinkLink, udp_socket
 from protocol.signing import signing_timestamp
 from protocol.zenoh_schema import decode_fields, encode_state, state_key
+from sitl.pytest_plugin import free_base_port
 
 PY = sys.executable
 KEY_HEX = bytes(range(32)).hex()
@@ -39,24 +39,6 @@ DURATION_S = "3"
 
 
 # -- a live swarm -------------------------------------------------------------------------
-def _free_base(n: int) -> int:
-    for _ in range(200):
-        b = random.randint(32000, 33500)
-        socks = []
-        try:
-            for p in [b + i for i in range(n)] + [b + 5000 + i for i in range(n)]:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return b
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
-
-
 def _free_tcp() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -70,7 +52,7 @@ class Swarm:
                  ground_args: tuple = (), duration: str = DURATION_S) -> None:
         self.tmp = tmp
         self.n = 6
-        self.base = _free_base(self.n)
+        self.base = free_base_port(self.n)
         self.endpoint = f"tcp/127.0.0.1:{_free_tcp()}"
         self.out = tmp / "out"
         key = ["--signing-key-file", str(key_file)] if key_file else []
@@ -386,7 +368,7 @@ def test_killing_the_launcher_leaves_the_rows_flown_and_no_summary(tmp_path):
     """Finding 6: `quadswarm run` killed (SIGKILL) mid-run; its ground (PDEATHSIG) ends
     without a summary that looks finished, and the rows streamed so far stay on disk."""
     out = tmp_path / "run"
-    base = _free_base(6)
+    base = free_base_port(6)
     run = subprocess.Popen([PY, "-m", "ground.cli", "run", "--scenario", "paper", "--out",
                             str(out), "--duration", "60", "--base-port", str(base), "--quiet"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

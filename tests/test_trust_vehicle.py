@@ -27,7 +27,7 @@ import pytest
 from protocol.mavlink import M
 from protocol.params import PARAM_INDEX, PARAMS, motor_lag_stable, param_id_bytes
 from protocol.signing import StreamVerifier
-from sitl.pytest_plugin import MavClient, payload, step_messages
+from sitl.pytest_plugin import MavClient, free_base_port, payload, step_messages
 from sitl.vehicle.config import AirframeConfig
 from sitl.vehicle.signing_state import UNCLEAN_MARGIN, SigningState
 from sitl.vehicle.vehicle import Airframe
@@ -329,24 +329,6 @@ def test_signing_state_file_round_trip_and_bad_files(tmp_path):
 
 # ------------------------------------------------------------------ a live swarm
 
-def _free_base_port(n: int) -> int:
-    for _ in range(50):
-        base = 20000 + int.from_bytes(os.urandom(2), "little") % 30000
-        socks = []
-        try:
-            for p in [base + i for i in range(n)] + [base + 5000 + i for i in range(n)]:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free port range")
-
-
 def _run(out: Path, base: int, attack: bool) -> tuple[int, int]:
     """A 2 s lockstep paper run without signing (the table defends alone); with ``attack``
     finding 5's PARAM_SETs go to airframe 1 all along. (datagrams the attacker received,
@@ -382,7 +364,7 @@ def _run(out: Path, base: int, attack: bool) -> tuple[int, int]:
 
 @pytest.mark.system
 def test_param_attack_on_a_live_swarm_changes_nothing_and_is_counted(tmp_path):
-    base = _free_base_port(6)
+    base = free_base_port(6)
     _run(tmp_path / "clean", base, attack=False)
     got, answers = _run(tmp_path / "hit", base, attack=True)
     assert (tmp_path / "hit" / "log.csv").read_bytes() == \

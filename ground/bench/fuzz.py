@@ -39,7 +39,7 @@ from ground.bench.spoof import Sniffer, SpoofedSender
 from protocol import ports
 from protocol.mavlink import M
 from protocol.params import PARAMS
-from sitl.pytest_plugin import MavClient, payload, start_airframe, step_messages
+from sitl.pytest_plugin import MavClient, free_base_port, payload, start_airframe, step_messages
 
 #: lockstep steps of the airframe target (hover: 4 ms each); the frames are spread over them
 AIRFRAME_STEPS = 400
@@ -195,29 +195,6 @@ def fuzz_airframe(frames: int, *, signed: bool = True, seed: int = 0,
             fz.stop()
 
 
-def _free_base_port(n: int) -> int:
-    """A base port whose ground (B + I) and airframe (B + 5000 + I) ports are all free."""
-    import random
-
-    r = random.Random()
-    for _ in range(200):
-        base = r.randrange(20000, 60000 - ports.BASE_LOCAL_OFFSET - n)
-        socks = []
-        try:
-            for p in [base + i for i in range(n)] + \
-                     [base + ports.BASE_LOCAL_OFFSET + i for i in range(n)]:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free base port")
-
-
 def _udp_bound(port: int) -> bool:
     """Whether some process has bound UDP ``port`` on this host (read from /proc: a probe
     bind could race the ground's own bind)."""
@@ -235,7 +212,7 @@ def _ground_run(scenario: str, n: int, out: Path, key_file: Path | None, duratio
     address. Returns ``rc``, ``frames``, ``spoofed`` (datagrams) and ``wall_s`` of fuzzing."""
     from ground.ops.launcher import Launcher
 
-    base = _free_base_port(n)
+    base = free_base_port(n)
     extra = ["--signing-key-file", str(key_file)] if key_file else []
     la = Launcher(scenario, n, out, duration=duration_s, quiet=True, base_port=base,
                   extra_ground=list(extra), extra_airframe=list(extra), spin_us=0.0)
