@@ -112,6 +112,95 @@ def motor_lag_stable(tau_s: float, physics_rate_hz: float) -> bool:
     return tau_s == 0.0 or tau_s * physics_rate_hz >= MOTOR_TAU_MIN_STEPS
 
 
+#: Onboard autopilot (``sitl.autopilot``, docs/autopilot.md). PX4's names and, where the
+#: units agree, PX4's defaults; rate-loop gains act on angular acceleration (ours, not PX4's
+#: normalised torque) and default to the flyable controller's. Angles and rates in PX4's
+#: deg and deg/s on the wire, rad inside.
+RATE_GAIN_MAX = 1000.0  # 1/s: a rate loop faster than the 1 kHz physics is no loop
+RATE_I_MAX = 1e5  # 1/s^2
+RATE_INT_LIM_MAX = 1000.0  # rad/s^2 of integral authority
+POS_GAIN_MAX = 20.0  # 1/s (or m/s^2 per m/s): well beyond any multirotor tuning
+VEL_MAX_M_S = 100.0  # m/s
+AUTOPILOT_PARAMS: tuple[ParamDef, ...] = (
+    _p("MC_ROLL_P", "real", True, "1/s", "roll attitude P: body rate per rad of error",
+       0.0, 100.0, 8.0),
+    _p("MC_PITCH_P", "real", True, "1/s", "pitch attitude P", 0.0, 100.0, 8.0),
+    _p("MC_YAW_P", "real", True, "1/s", "yaw attitude P", 0.0, 100.0, 4.0),
+    _p("MC_YAW_WEIGHT", "real", True, "", "weight of yaw against tilt in the attitude error",
+       0.0, 1.0, 0.4, above=True),
+    _p("MC_ROLLRATE_P", "real", True, "1/s", "roll rate P: angular acceleration per rate "
+       "error (PX4: normalised torque)", 0.0, RATE_GAIN_MAX, 25.0),
+    _p("MC_ROLLRATE_I", "real", True, "1/s^2", "roll rate I: angular acceleration per "
+       "integrated rate error", 0.0, RATE_I_MAX, 5.0),
+    _p("MC_ROLLRATE_D", "real", True, "", "roll rate D on the measured angular acceleration",
+       0.0, 10.0, 0.0),
+    _p("MC_PITCHRATE_P", "real", True, "1/s", "pitch rate P", 0.0, RATE_GAIN_MAX, 25.0),
+    _p("MC_PITCHRATE_I", "real", True, "1/s^2", "pitch rate I", 0.0, RATE_I_MAX, 5.0),
+    _p("MC_PITCHRATE_D", "real", True, "", "pitch rate D", 0.0, 10.0, 0.0),
+    _p("MC_YAWRATE_P", "real", True, "1/s", "yaw rate P", 0.0, RATE_GAIN_MAX, 10.0),
+    _p("MC_YAWRATE_I", "real", True, "1/s^2", "yaw rate I", 0.0, RATE_I_MAX, 2.0),
+    _p("MC_YAWRATE_D", "real", True, "", "yaw rate D", 0.0, 10.0, 0.0),
+    _p("MC_RR_INT_LIM", "real", True, "rad/s^2", "roll rate integral limit (PX4: "
+       "normalised torque)", 0.0, RATE_INT_LIM_MAX, 20.0),
+    _p("MC_PR_INT_LIM", "real", True, "rad/s^2", "pitch rate integral limit", 0.0,
+       RATE_INT_LIM_MAX, 20.0),
+    _p("MC_YR_INT_LIM", "real", True, "rad/s^2", "yaw rate integral limit", 0.0,
+       RATE_INT_LIM_MAX, 5.0),
+    _p("MC_ROLLRATE_MAX", "real", True, "deg/s", "roll rate setpoint limit", 0.0, 3600.0,
+       math.degrees(10.0), above=True),
+    _p("MC_PITCHRATE_MAX", "real", True, "deg/s", "pitch rate setpoint limit", 0.0, 3600.0,
+       math.degrees(10.0), above=True),
+    _p("MC_YAWRATE_MAX", "real", True, "deg/s", "yaw rate setpoint limit", 0.0, 3600.0,
+       math.degrees(5.0), above=True),
+    _p("MPC_XY_P", "real", True, "1/s", "horizontal position P: velocity per m of error",
+       0.0, POS_GAIN_MAX, 0.95),
+    _p("MPC_Z_P", "real", True, "1/s", "vertical position P", 0.0, POS_GAIN_MAX, 1.2),
+    _p("MPC_XY_VEL_P_ACC", "real", True, "1/s", "horizontal velocity P: m/s^2 per m/s",
+       0.0, POS_GAIN_MAX, 3.0, above=True),
+    _p("MPC_XY_VEL_I_ACC", "real", True, "1/s^2", "horizontal velocity I", 0.0,
+       POS_GAIN_MAX, 0.4),
+    _p("MPC_XY_VEL_D_ACC", "real", True, "", "horizontal velocity D (on the measurement)",
+       0.0, POS_GAIN_MAX, 0.2),
+    _p("MPC_Z_VEL_P_ACC", "real", True, "1/s", "vertical velocity P", 0.0, POS_GAIN_MAX,
+       4.0, above=True),
+    _p("MPC_Z_VEL_I_ACC", "real", True, "1/s^2", "vertical velocity I", 0.0, POS_GAIN_MAX,
+       1.0),
+    _p("MPC_Z_VEL_D_ACC", "real", True, "", "vertical velocity D", 0.0, POS_GAIN_MAX, 0.0),
+    _p("MPC_XY_VEL_MAX", "real", True, "m/s", "horizontal velocity limit", 0.0,
+       VEL_MAX_M_S, 12.0, above=True),
+    _p("MPC_Z_VEL_MAX_UP", "real", True, "m/s", "ascent velocity limit", 0.0, VEL_MAX_M_S,
+       3.0, above=True),
+    _p("MPC_Z_VEL_MAX_DN", "real", True, "m/s", "descent velocity limit", 0.0, VEL_MAX_M_S,
+       1.5, above=True),
+    _p("MPC_TILTMAX_AIR", "real", True, "deg", "tilt limit of the thrust axis in flight",
+       1.0, 89.0, 45.0),
+    _p("MPC_THR_MIN", "real", True, "", "minimum collective thrust in flight (of 4 QS_FMAX)",
+       0.0, 1.0, 0.12),
+    _p("MPC_THR_MAX", "real", True, "", "maximum collective thrust (of 4 QS_FMAX)", 0.0, 1.0,
+       1.0, above=True),
+    _p("MPC_THR_XY_MARG", "real", True, "", "horizontal thrust margin kept when the "
+       "vertical thrust has priority (of 4 QS_FMAX)", 0.0, 0.5, 0.3),
+    _p("MPC_THR_HOVER", "real", True, "", "hover thrust (of 4 QS_FMAX); informative: the "
+       "autopilot uses QS_MASS QS_GRAVITY", 0.0, 1.0, 0.5 * 9.81 / 16.0, above=True),
+)
+#: Commander (arming, take-off, landing, offboard loss; read by the vehicle's commander).
+COMMANDER_PARAMS: tuple[ParamDef, ...] = (
+    _p("COM_OF_LOSS_T", "real", True, "s", "offboard setpoint loss before the failsafe",
+       0.0, 60.0, 1.0, above=True),
+    _p("MIS_TAKEOFF_ALT", "real", True, "m", "take-off altitude above the ground", 0.0,
+       1000.0, 2.5, above=True),
+    _p("MPC_TKO_SPEED", "real", True, "m/s", "take-off climb speed", 0.0, VEL_MAX_M_S, 1.5,
+       above=True),
+    _p("MPC_LAND_SPEED", "real", True, "m/s", "landing descent speed", 0.0, VEL_MAX_M_S,
+       0.7, above=True),
+    _p("COM_DISARM_LAND", "real", True, "s", "disarm this long after landing (< 0: never)",
+       -1.0, 60.0, 2.0),
+    _p("QS_LAND_VZ_MAX", "real", True, "m/s", "touchdown vertical speed above which ground "
+       "contact is a crash", 0.0, VEL_MAX_M_S, 2.0, above=True),
+    _p("QS_LAND_TILT_MAX", "real", True, "deg", "tilt above which ground contact is a crash",
+       0.0, 180.0, 30.0, above=True),
+)
+
 PARAMS: tuple[ParamDef, ...] = (
     _p("QS_MASS", "real", True, "kg", "mass", 0.0, MASS_MAX_KG, 0.5, above=True),
     _p("QS_IXX", "real", True, "kg m^2", "inertia J[0,0] (body FLU = paper); J stays "
@@ -159,6 +248,8 @@ PARAMS: tuple[ParamDef, ...] = (
     _p("QS_CRASHED", "int", False, "", "1 after ground contact or a non-finite state"),
     *(_p(n, "int", False, "", d) for n, d in _COUNTERS),
 )
+# the autopilot's and the commander's after the vehicle's own (their indices stay as they were)
+PARAMS = PARAMS + AUTOPILOT_PARAMS + COMMANDER_PARAMS
 PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
 PARAM_BY_NAME = {p.name: p for p in PARAMS}
 COUNTER_NAMES = tuple(n for n, _ in _COUNTERS)
@@ -185,6 +276,7 @@ def param_id_text(raw: str | bytes) -> str:
     return text.rstrip("\x00")
 
 
-__all__ = ["ParamDef", "PARAMS", "PARAM_INDEX", "PARAM_BY_NAME", "COUNTER_NAMES",
+__all__ = ["ParamDef", "PARAMS", "AUTOPILOT_PARAMS", "COMMANDER_PARAMS", "PARAM_INDEX",
+           "PARAM_BY_NAME", "COUNTER_NAMES",
            "MOTOR_TAU_MIN_STEPS", "motor_lag_stable", "RX_DROP_COUNTERS", "PHYSICAL_PARAMS",
            "LINK_COUNTERS", "param_id_bytes", "param_id_text"]

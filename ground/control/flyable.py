@@ -20,6 +20,10 @@ controllers are the model), each stage with a documented limit:
 3. Allocation (67) with rotor limits [f_min, f_max] and thrust priority
    (:func:`allocate_thrust_priority`).
 
+The attitude stage, the rate core and the allocation are the onboard autopilot's
+(``sitl.autopilot``: ``attitude_stage``, ``rate_torque``, ``allocate_thrust_priority``),
+shared so that this link and the vehicle fly the same code; they are re-exported here.
+
 The barrier beta (31) is infinite for chi_ij <= a. A discrete controller with a real
 attitude lag can land there (a reference jump such as (69)'s at t = 40 s moves every
 velocity error at once and can drop chi_ij below a). Below ``chi_floor = a +
@@ -47,26 +51,23 @@ from ground.control.exact import (
     desired_attitude,
     error_quaternion,
 )
-from sitl.model.quaternion import (
-    R1,
-    cross,
-    matTvec,
-    matvec,
-    quat_conjugate,
-    quat_multiply,
-    quat_normalize,
+from sitl.autopilot.allocation import (  # moved to the onboard autopilot; re-exported
+    SAT_CLAMP,
+    SAT_COLLECTIVE,
+    SAT_ROLL_PITCH,
+    SAT_YAW,
+    allocate_thrust_priority,
 )
+from sitl.autopilot.attitude import _shortest_arc, attitude_rate_setpoint, attitude_stage
+from sitl.autopilot.rate import rate_torque
+from sitl.model.quaternion import R1, cross, matTvec
 
 if TYPE_CHECKING:  # params imports FlyableGains from here
     from ground.control.params import ControlParams
 
 _JIT = {"cache": True}
 
-# Saturation flags of one aircraft's allocation, a bit field.
-SAT_COLLECTIVE = 1  # collective thrust outside [4 f_min, 4 f_max], clipped
-SAT_ROLL_PITCH = 2  # roll/pitch torque scaled down
-SAT_YAW = 4  # yaw torque scaled down
-SAT_CLAMP = 8  # a rotor still had to be clamped
+# The allocation's saturation flags (SAT_*, a bit field) live in sitl.autopilot.allocation.
 
 
 @dataclass(frozen=True)
@@ -96,90 +97,6 @@ class FlyableGains:
 
 
 @njit(**_JIT)
-def _shortest_arc(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Unit quaternion of the smallest rotation taking unit vector u to unit vector v."""
-    c = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
-    if c < -1.0 + 1e-9:
-        # Opposite: any axis orthogonal to u; pick the one from the smallest component.
-        ax = np.array([0.0, -u[2], u[1]]) if abs(u[0]) < 0.9 else np.array([-u[2], 0.0, u[0]])
-        ax = ax / math.sqrt(ax[0] ** 2 + ax[1] ** 2 + ax[2] ** 2)
-        return np.array([0.0, ax[0], ax[1], ax[2]])
-    w = cross(u, v)
-    return quat_normalize(np.array([1.0 + c, w[0], w[1], w[2]]))
-
-
-@njit(**_JIT)
-def attitude_rate_setpoint(
-    q: np.ndarray, qd: np.ndarray, P: np.ndarray, yaw_weight: float
-) -> np.ndarray:
-    """Body-rate setpoint of the attitude loop (module docstring, step 1), no feed-forward."""
-    Rq = R1(q)
-    Rd = R1(qd)
-    ez = np.array([Rq[0, 2], Rq[1, 2], Rq[2, 2]])
-    ezd = np.array([Rd[0, 2], Rd[1, 2], Rd[2, 2]])
-    q_red = quat_multiply(_shortest_arc(ez, ezd), q)  # thrust axis aligned, yaw kept
-    q_mix = quat_multiply(quat_conjugate(q_red), qd)  # remaining rotation: about body z
-    if q_mix[0] < 0.0:
-        q_mix = -q_mix
-    w = min(1.0, max(-1.0, q_mix[0]))
-    z = min(1.0, max(-1.0, q_mix[3]))
-    yaw_rot = np.array([math.cos(yaw_weight * math.acos(w)), 0.0, 0.0,
-                        math.sin(yaw_weight * math.asin(z))])
-    q_cmd = quat_multiply(q_red, yaw_rot)
-    qe = quat_multiply(quat_conjugate(q), q_cmd)
-    s = 2.0 if qe[0] >= 0.0 else -2.0
-    return np.array([P[0] * s * qe[1], P[1] * s * qe[2], P[2] * s * qe[3]])
-
-
-@njit(**_JIT)
-def allocate_thrust_priority(
-    f: float, tau: np.ndarray, L: float, E: float, f_min: float, f_max: float
-) -> tuple[np.ndarray, int]:
-    """Rotor thrusts by (67) within [f_min, f_max], thrust first.
-
-    The collective thrust is kept (clipped to [4 f_min, 4 f_max] only if outside); the
-    roll/pitch torque is scaled by the largest factor in [0, 1] that keeps every rotor in
-    range, then the yaw torque likewise; a final clamp absorbs rounding. Returns the rotor
-    thrusts and the SAT_* flags that were needed.
-    """
-    flags = 0
-    if f > 4.0 * f_max:
-        f = 4.0 * f_max
-        flags |= SAT_COLLECTIVE
-    elif f < 4.0 * f_min:
-        f = 4.0 * f_min
-        flags |= SAT_COLLECTIVE
-    base = 0.25 * f
-    rp = np.array([-0.5 * tau[1] / L, -0.5 * tau[0] / L, 0.5 * tau[1] / L, 0.5 * tau[0] / L])
-    yw = 0.25 * tau[2] / E * np.array([-1.0, 1.0, -1.0, 1.0])
-    s_rp = 1.0
-    for k in range(4):
-        if rp[k] > 0.0 and base + rp[k] > f_max:
-            s_rp = min(s_rp, (f_max - base) / rp[k])
-        elif rp[k] < 0.0 and base + rp[k] < f_min:
-            s_rp = min(s_rp, (f_min - base) / rp[k])
-    s_rp = max(0.0, s_rp)
-    if s_rp < 1.0:
-        flags |= SAT_ROLL_PITCH
-    out = base + s_rp * rp
-    s_y = 1.0
-    for k in range(4):
-        if yw[k] > 0.0 and out[k] + yw[k] > f_max:
-            s_y = min(s_y, (f_max - out[k]) / yw[k])
-        elif yw[k] < 0.0 and out[k] + yw[k] < f_min:
-            s_y = min(s_y, (f_min - out[k]) / yw[k])
-    s_y = max(0.0, s_y)
-    if s_y < 1.0:
-        flags |= SAT_YAW
-    out = out + s_y * yw
-    for k in range(4):
-        if out[k] > f_max + 1e-12 or out[k] < f_min - 1e-12:
-            flags |= SAT_CLAMP
-        out[k] = min(f_max, max(f_min, out[k]))
-    return out, flags
-
-
-@njit(**_JIT)
 def flyable_stage2(
     s1: np.ndarray, q: np.ndarray, w: np.ndarray, cp: ControlParams, i: int,
     out_diag: np.ndarray,
@@ -198,13 +115,11 @@ def flyable_stage2(
     Rz = R1(z)
     vt_b = matTvec(Rz, vt)
     vt_b_dot = matTvec(Rz, vt_dot) - cross(w, vt_b)
-    rate_sp = attitude_rate_setpoint(q, alpha_q, P, yaw_weight) + vt_b
+    rate_sp = attitude_stage(q, alpha_q, P, yaw_weight, vt_b, rate_max)
     a_ff = np.empty(3)
     for k in range(3):
-        rate_sp[k] = min(rate_max[k], max(-rate_max[k], rate_sp[k]))
         a_ff[k] = min(accel_ff_max, max(-accel_ff_max, vt_b_dot[k]))
-    Jw = matvec(J, w)
-    tau = cross(w, Jw) + matvec(J, rate_k * (rate_sp - w) + a_ff)
+    tau = rate_torque(w, rate_sp, J, rate_k, a_ff)  # the autopilot's rate core, K_I = K_D = 0
     out_diag[D_V2] = (z[0] - 1.0) ** 2 + z[1] ** 2 + z[2] ** 2 + z[3] ** 2
     out_diag[D_ATT_ERR] = 2.0 * math.atan2(math.sqrt(z[1] ** 2 + z[2] ** 2 + z[3] ** 2),
                                          abs(z[0]))
@@ -213,3 +128,7 @@ def flyable_stage2(
     out_diag[D_VT_B:D_VT_B + 3] = vt_b
     out_diag[D_VT_B_DOT:D_VT_B_DOT + 3] = vt_b_dot
     return tau
+
+
+__all__ = ["FlyableGains", "flyable_stage2", "SAT_COLLECTIVE", "SAT_ROLL_PITCH", "SAT_YAW",
+           "SAT_CLAMP", "allocate_thrust_priority", "attitude_rate_setpoint", "_shortest_arc"]
