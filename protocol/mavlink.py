@@ -3,8 +3,9 @@
 * :class:`Telemetry` builds every telemetry message of the airframe from a paper 13-state,
   converting frames (``protocol.frames``) and SI units to each message's units; message
   objects are reused, so building is cheap (pack them at once).
-* :func:`heartbeat`, :func:`sys_status`, :func:`system_time`, :func:`statustext`,
-  :func:`autopilot_version`: the vehicle's status messages.
+* :func:`heartbeat`, :func:`sys_status`, :func:`extended_sys_state`, :func:`system_time`,
+  :func:`statustext`, :func:`autopilot_version`: the vehicle's status messages, in the
+  GENERIC identity by default and PX4's with the arguments ``docs/px4.md`` describes.
 * :func:`decode_controls` turns ``HIL_ACTUATOR_CONTROLS.controls`` into rotor thrusts in
   newtons through a motor map, refusing NaN / inf / out-of-range values.
 
@@ -35,7 +36,9 @@ NAN21 = [math.nan] + [0.0] * 20  # "unknown" covariance: NaN in the first elemen
 __all__ = [
     "M", "MODE_ARMED", "FLAG_LOCKSTEP", "DEFAULT_MOTOR_MAP", "DEFAULT_HOME", "NAN21",
     "Telemetry", "decode_controls", "parse_motor_map", "heartbeat", "sys_status",
-    "system_time", "statustext", "autopilot_version",
+    "system_time", "statustext", "autopilot_version", "extended_sys_state", "sw_version",
+    "SENSORS_GENERIC", "SENSORS_PX4", "PREARM_CHECK", "HEALTHY_ABSENT_PX4", "CAPS_GENERIC",
+    "CAPS_PX4",
 ]
 
 
@@ -179,19 +182,59 @@ class Telemetry:
         return m
 
 
-def heartbeat(armed: bool, system_status: int):
-    base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MODE_ARMED if armed else 0)
-    return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, base, 0,
-                                       system_status, 3)
+def heartbeat(armed: bool, system_status: int, autopilot: int = M.MAV_AUTOPILOT_GENERIC,
+              base_mode: int | None = None, custom_mode: int = 0):
+    """HEARTBEAT of a quadrotor. Default: the GENERIC identity (base mode CUSTOM_MODE_ENABLED
+    plus SAFETY_ARMED when armed, custom mode 0). The PX4 identity passes
+    ``autopilot=MAV_AUTOPILOT_PX4`` with ``protocol.px4.base_mode`` and the mode's
+    ``custom_mode`` (``docs/px4.md``)."""
+    if base_mode is None:
+        base_mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MODE_ARMED if armed else 0)
+    return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, autopilot, base_mode & 0xFF,
+                                       int(custom_mode) & 0xFFFFFFFF, system_status, 3)
 
 
-def sys_status(rx_ok: int, rx_bad: int, resends: int, load_permille: int):
-    sensors = M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+#: SYS_STATUS sensors of the GENERIC identity (an IMU only)
+SENSORS_GENERIC = M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+#: SYS_STATUS sensors of the PX4 identity: the IMU, magnetometer, barometer and GPS whose
+#: health MAVSDK's ``health_all_ok`` reads (``telemetry_impl.cpp``), and the attitude
+#: estimate (AHRS) PX4 reports with them (``streams/SYS_STATUS.hpp``). The simulated
+#: vehicle's state is exact, so each is present, enabled and healthy.
+SENSORS_PX4 = (SENSORS_GENERIC | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+               | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
+               | M.MAV_SYS_STATUS_AHRS)
+PREARM_CHECK = M.MAV_SYS_STATUS_PREARM_CHECK
+#: healthy though absent (PX4 sets the health bit of every component without an error,
+#: present or not, ``SYS_STATUS.hpp``): without it MAVProxy's fence module, which starts
+#: "healthy", announces a fence breach on the first SYS_STATUS
+HEALTHY_ABSENT_PX4 = M.MAV_SYS_STATUS_GEOFENCE
+
+
+def sys_status(rx_ok: int, rx_bad: int, resends: int, load_permille: int,
+               sensors: int = SENSORS_GENERIC, prearm_ok: bool | None = None,
+               healthy_absent: int = 0):
+    """SYS_STATUS: ``sensors`` present, enabled and healthy, ``healthy_absent`` only
+    healthy; with ``prearm_ok`` not None
+    also MAV_SYS_STATUS_PREARM_CHECK present and enabled, healthy when ``prearm_ok`` (PX4:
+    healthy when the vehicle can arm in its mode). No battery: voltage UINT16_MAX, current
+    and remaining -1 (as PX4 without one). ``drop_rate_comm`` = dropped / all received frames
+    (c%), ``errors_comm`` = dropped frames, ``errors_count1`` = lockstep re-sends."""
+    present = sensors
+    health = sensors | healthy_absent
+    if prearm_ok is not None:
+        present |= PREARM_CHECK
+        if prearm_ok:
+            health |= PREARM_CHECK
     total = rx_ok + rx_bad
     drop = _i(10000.0 * rx_bad / total, 0, 10000) if total else 0
-    return M.MAVLink_sys_status_message(sensors, sensors, sensors, _i(load_permille, 0, 1000),
+    return M.MAVLink_sys_status_message(present, present, health, _i(load_permille, 0, 1000),
                                         65535, -1, -1, drop, min(rx_bad, 65535),
                                         min(resends, 65535), 0, 0, 0, 0, 0, 0)
+
+
+def extended_sys_state(landed_state: int):
+    """EXTENDED_SYS_STATE of a multicopter: VTOL state undefined, MAV_LANDED_STATE_*."""
+    return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, int(landed_state))
 
 
 def system_time(t_us: int, now: float | None = None):
@@ -203,10 +246,28 @@ def statustext(severity: int, text: str):
     return M.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
 
 
-def autopilot_version(sysid: int, version: tuple[int, int, int] = (0, 1, 0)):
-    caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
-    sw = (version[0] << 24) | (version[1] << 16) | (version[2] << 8) | M.FIRMWARE_VERSION_TYPE_DEV
+#: AUTOPILOT_VERSION capabilities of the GENERIC identity: MAVLink 2, and the parameter
+#: protocol's C-cast encoding of integers (``protocol.params``)
+CAPS_GENERIC = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+#: ... of the PX4 identity: also what its commander does (float parameters, COMMAND_INT,
+#: SET_ATTITUDE_TARGET and SET_POSITION_TARGET_LOCAL_NED offboard setpoints). Not FTP (it
+#: only answers NAK), missions, fences, rally points or actuator targets (RESERVED2), which
+#: PX4 claims.
+CAPS_PX4 = (CAPS_GENERIC | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+
+
+def sw_version(version: tuple[int, int, int], kind: int = M.FIRMWARE_VERSION_TYPE_DEV) -> int:
+    """PX4's packing of a software version: major << 24 | minor << 16 | patch << 8 | type."""
+    return (version[0] << 24) | (version[1] << 16) | (version[2] << 8) | kind
+
+
+def autopilot_version(sysid: int, version: tuple[int, int, int] = (0, 1, 0),
+                      capabilities: int = CAPS_GENERIC):
+    """AUTOPILOT_VERSION: ``capabilities``, flight software version ``version`` (dev),
+    uid ``"QS"`` << 48 | sysid."""
     return M.MAVLink_autopilot_version_message(
-        caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5153000000000000 | sysid, [0] * 18)
-
-
+        capabilities, sw_version(version), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+        0x5153000000000000 | sysid, [0] * 18)

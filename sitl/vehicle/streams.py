@@ -3,11 +3,19 @@
 Step streams (``STEP_STREAMS``: ODOMETRY every control step, the others at their
 intervals) are paced by simulation time and sent with the step telemetry; before the clock
 starts they go out on the wall clock at most every QS_RESEND_MS. Wall streams
-(``WALL_STREAMS``: HEARTBEAT, SYS_STATUS, SYSTEM_TIME) are paced by the wall clock. Each
-link has its own intervals (:class:`StreamSchedule`, set by SET_MESSAGE_INTERVAL); the GCS
-link's defaults are lower (``GCS_STEP_STREAMS``). A message the state cannot be put into
-(a float32 overflow, an integer field out of range) is counted (QS_TX_ERROR) and skipped,
-never raised. Message contents: ``docs/protocol.md``.
+(``WALL_STREAMS``: HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME) are paced by the
+wall clock; HEARTBEAT and EXTENDED_SYS_STATE also go out at once (within
+``STATUS_CHECK_US`` and the next wall tick) when the arm state, mode, system status or
+landed state changes. Each link has its own intervals (:class:`StreamSchedule`, set by
+SET_MESSAGE_INTERVAL); the GCS link's defaults are lower (``GCS_STEP_STREAMS``). A message
+the state cannot be put into (a float32 overflow, an integer field out of range) is counted
+(QS_TX_ERROR) and skipped, never raised.
+
+The identity (``Airframe.personality``): "px4" (default) is PX4's HEARTBEAT (autopilot PX4,
+base and custom mode of the commander's mode), SYS_STATUS (the sensors MAVSDK's health
+needs, PREARM_CHECK) and AUTOPILOT_VERSION capabilities (``docs/px4.md``); "generic" is the
+rotor-thrust vehicle's (MAV_AUTOPILOT_GENERIC, custom mode 0, an IMU only). Message
+contents: ``docs/protocol.md``.
 """
 
 from __future__ import annotations
@@ -18,9 +26,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from protocol import mavlink as pm
+from protocol import px4
 from protocol.framing import odometry_payload
 from protocol.link import MavlinkLink
 from protocol.mavlink import M
+from protocol.setpoints import AP_RATES
 from sitl.vehicle.config import AirframeConfig
 
 if TYPE_CHECKING:  # the vehicle reads its state from here, the vehicle holds this
@@ -45,8 +55,12 @@ GCS_STEP_STREAMS = {**STEP_STREAMS,
 WALL_STREAMS = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1_000_000,
     M.MAVLINK_MSG_ID_SYS_STATUS: 1_000_000,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1_000_000,
     M.MAVLINK_MSG_ID_SYSTEM_TIME: 1_000_000,
 }
+#: wall streams sent at once when the vehicle's status changes
+_ON_CHANGE = (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+STATUS_CHECK_US = 20_000  # how often the wall tick looks for a status change (wall us)
 REQUESTABLE = set(STEP_STREAMS) | set(WALL_STREAMS) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 _ODO_ID = M.MAVLINK_MSG_ID_ODOMETRY
 _ODO_EXTRA = M.MAVLink_odometry_message.crc_extra
@@ -90,6 +104,8 @@ class Streams:
         self.links: list[tuple[MavlinkLink, StreamSchedule]] = []
         self.schedule: dict[MavlinkLink, StreamSchedule] = {}
         self.conv = self.tel.convert(x0.tolist())  # the current state in MAVLink's frames
+        self.status_sent = None  # the status the wall streams last reported (status_key)
+        self.status_check_due = 0  # wall us
 
     def add_link(self, link: MavlinkLink, step_streams: dict, period_us: int) -> None:
         s = StreamSchedule(step_streams, period_us)
@@ -130,14 +146,16 @@ class Streams:
         if msgid == M.MAVLINK_MSG_ID_HOME_POSITION:
             return tel.home_position(t)
         if msgid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return pm.heartbeat(v.armed, v.system_status)
+            return heartbeat(v)
         if msgid == M.MAVLINK_MSG_ID_SYS_STATUS:
-            c = v.counters
-            return pm.sys_status(c["QS_RX_OK"], c["QS_RX_BAD"], c["QS_TX_RESEND"], 0)
+            return sys_status(v)
+        if msgid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return pm.extended_sys_state(landed_state(v))
         if msgid == M.MAVLINK_MSG_ID_SYSTEM_TIME:
             return pm.system_time(t)
         if msgid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return pm.autopilot_version(v.sysid)
+            caps = pm.CAPS_PX4 if is_px4(v) else pm.CAPS_GENERIC
+            return pm.autopilot_version(v.sysid, capabilities=caps)
         return None
 
     def build_safe(self, v: Airframe, msgid: int, link: MavlinkLink):
@@ -205,12 +223,19 @@ class Streams:
                     link.send(msg)
 
     def wall_tick(self, v: Airframe, now: float) -> None:
-        """The wall streams that are due."""
+        """The wall streams that are due; HEARTBEAT and EXTENDED_SYS_STATE at once when the
+        status changed since the last look (every ``STATUS_CHECK_US``)."""
         now_us = int(now * 1e6)
+        changed = False
+        if now_us >= self.status_check_due:  # not at every real-time physics step
+            self.status_check_due = now_us + STATUS_CHECK_US
+            key = status_key(v)
+            changed = key != self.status_sent
+            self.status_sent = key
         for link, s in self.links:
             for sid in WALL_STREAMS:
                 iv = s.interval[sid]
-                if iv < 0 or now_us < s.due[sid]:
+                if iv < 0 or (now_us < s.due[sid] and not (changed and sid in _ON_CHANGE)):
                     continue
                 s.due[sid] = now_us + iv
                 msg = self.build_safe(v, sid, link)
@@ -241,5 +266,71 @@ class Streams:
             link.send(msg)
 
 
+def is_px4(v: Airframe) -> bool:
+    """The vehicle speaks as PX4 (``Airframe.personality``, "px4" unless "generic")."""
+    return getattr(v, "personality", "px4") != "generic"
+
+
+def landed_state(v: Airframe) -> int:
+    """MAV_LANDED_STATE_* of the vehicle (``Airframe.landed_state``; without one: on the
+    ground when crashed or at z <= 0, else in the air)."""
+    ls = getattr(v, "landed_state", None)
+    if ls is not None:
+        return int(ls)
+    on_ground = v.crashed or v.body.X[0, 2] <= 0.0
+    return M.MAV_LANDED_STATE_ON_GROUND if on_ground else M.MAV_LANDED_STATE_IN_AIR
+
+
+def _mode(v: Airframe) -> px4.Mode:
+    return getattr(v, "mode", None) or px4.HOLD
+
+
+def _attitude_controlled(v: Airframe) -> bool:
+    """False in OFFBOARD under direct actuator control or body-rate setpoints (PX4's
+    vehicle_control_mode has no attitude control there: no STABILIZE flag)."""
+    c = getattr(v, "commander", None)
+    if c is None:
+        return True
+    return not (getattr(c, "direct", False) or getattr(c, "kind", None) == AP_RATES)
+
+
+def armable(v: Airframe) -> bool:
+    """PREARM_CHECK healthy: armed (the MAVLink definition: always healthy when armed), or
+    ``Airframe.armable()`` has no objection."""
+    if v.armed:
+        return True
+    f = getattr(v, "armable", None)
+    return (f() is None) if callable(f) else not v.crashed
+
+
+def status_key(v: Airframe) -> tuple:
+    """What HEARTBEAT and EXTENDED_SYS_STATE report: a change sends them at once."""
+    if is_px4(v):
+        m = _mode(v)
+        base = px4.base_mode(m, v.armed, _attitude_controlled(v))
+        return (base, m.custom_mode, v.system_status, landed_state(v))
+    return (v.armed, v.system_status, landed_state(v))
+
+
+def heartbeat(v: Airframe):
+    """HEARTBEAT of the vehicle's identity: PX4 (``protocol.px4``: custom mode main << 16 |
+    sub << 24, base mode as PX4's HEARTBEAT.hpp sets it) or GENERIC (custom mode 0)."""
+    if is_px4(v):
+        m = _mode(v)
+        return pm.heartbeat(v.armed, v.system_status, M.MAV_AUTOPILOT_PX4,
+                            px4.base_mode(m, v.armed, _attitude_controlled(v)), m.custom_mode)
+    return pm.heartbeat(v.armed, v.system_status)
+
+
+def sys_status(v: Airframe):
+    """SYS_STATUS of the vehicle's identity (PX4: ``pm.SENSORS_PX4`` and PREARM_CHECK)."""
+    c = v.counters
+    if is_px4(v):
+        return pm.sys_status(c["QS_RX_OK"], c["QS_RX_BAD"], c["QS_TX_RESEND"], 0,
+                             pm.SENSORS_PX4, armable(v), pm.HEALTHY_ABSENT_PX4)
+    return pm.sys_status(c["QS_RX_OK"], c["QS_RX_BAD"], c["QS_TX_RESEND"], 0)
+
+
 __all__ = ["STEP_STREAMS", "GCS_STEP_STREAMS", "WALL_STREAMS", "REQUESTABLE",
-           "StreamSchedule", "Streams"]
+           "StreamSchedule", "Streams", "heartbeat", "sys_status", "status_key", "is_px4",
+           "landed_state", "armable"]
