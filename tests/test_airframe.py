@@ -59,7 +59,7 @@ def test_heartbeat_idle_telemetry_and_lockstep_rates(airframe):
     assert all(0.8 < b - a < 1.2 for a, b in zip(hb_times, hb_times[1:], strict=False))
     h = hb[0]
     assert (h.type, h.autopilot, h.mavlink_version) == (M.MAV_TYPE_QUADROTOR,
-                                                        M.MAV_AUTOPILOT_GENERIC, 3)
+                                                        M.MAV_AUTOPILOT_PX4, 3)
     assert not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     assert h.system_status == M.MAV_STATE_STANDBY
     assert (h.get_srcSystem(), h.get_srcComponent()) == (1, 1)
@@ -278,9 +278,9 @@ def test_lockstep_resend_and_commands_for_other_steps(airframe):
 
 
 def test_ground_contact_stays_down_and_keeps_reporting(airframe_factory):
-    a = airframe_factory("--position", "0,0,0.05")
+    a = airframe_factory("--position", "0,0,0.5")
     c = a.client
-    c.lockstep_run(60, HOVER)  # disarmed: falls 5 cm in ~0.1 s
+    c.lockstep_run(100, HOVER)  # disarmed: falls 0.5 m in ~0.32 s, 3.1 m/s: too fast to land
     txt = c.wait("STATUSTEXT", 3.0, lambda m: "crash" in m.text, past=True)
     assert txt.severity == M.MAV_SEVERITY_CRITICAL
     odos = c.lockstep_run(30, HOVER)

@@ -55,7 +55,7 @@ class Junk:
 
     def valid(self, t: int) -> bytes:
         r, m = self.r, self.mav
-        k = r.randrange(7)
+        k = r.randrange(8)
         c = [r.random() for _ in range(16)]
         if k == 0:  # a command for a past or future step (well formed, not applicable)
             other = t + r.choice([-2, -1, 1, 3]) * DT_US
@@ -75,6 +75,27 @@ class Junk:
             msg = m.param_set_encode(1, 1, b"QS_RX_BAD", 0.0, 6)  # read-only
         elif k == 5:
             msg = m.command_long_encode(1, 1, 400, 0, math.nan, 0, 0, 0, 0, 0, 0)
+        elif k == 6:  # offboard setpoints that must not be flown: bad values, a past step,
+            # another target; modes, commands and FTP for another system
+            bad = r.choice([math.nan, math.inf, -0.5, 1.5])  # no thrust
+            nan = r.choice([math.nan, math.inf, -math.inf])  # no value at all
+            ms = t // 1000
+            msg = r.choice([
+                m.set_attitude_target_encode(ms, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, bad),
+                m.set_attitude_target_encode(ms, 1, 1, 7, [1e-5, 0, 0, 0], 0, 0, 0, 0.3),
+                m.set_attitude_target_encode(ms, 1, 1, 3, [1, 0, 0, 0], 0, 0, nan, 0.3),
+                m.set_attitude_target_encode(max(0, ms - 4), 1, 1, 7, [1, 0, 0, 0], 0, 0, 0,
+                                             0.3) if ms >= 4 else
+                m.set_attitude_target_encode(ms + 4, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.3),
+                m.set_attitude_target_encode(ms, 9, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.3),
+                m.set_position_target_local_ned_encode(ms, 1, 1, 1, 0, nan, 0, -10, 0, 0, 0,
+                                                       0, 0, 0, 0, 0),
+                m.set_position_target_local_ned_encode(ms, 1, 1, 1, 512, 0, 0, -10, 0, 0, 0,
+                                                       0, 0, 0, 0, 0),
+                m.set_mode_encode(9, 1, 4 << 16 | 6 << 24),
+                m.command_int_encode(9, 1, 0, 176, 0, 0, 1, 4, 6, 0, 0, 0, 0),
+                m.command_int_encode(1, 1, 0, 176, 0, 0, nan, 4, 6, 0, 0, 0, 0),
+                m.file_transfer_protocol_encode(0, 9, 1, [0] * 251)])
         else:
             msg = m.heartbeat_encode(6, 8, 0, 0, 0, 3)
         buf = msg.pack(m)

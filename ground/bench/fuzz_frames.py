@@ -26,8 +26,10 @@ from protocol.mavlink import M
 from protocol.signing import signing_timestamp
 
 #: message ids an airframe acts on (``sitl.vehicle.commands`` and the lockstep input)
-AIRFRAME_MSGS = ("HIL_ACTUATOR_CONTROLS", "COMMAND_LONG", "PARAM_SET", "PARAM_REQUEST_READ",
-                 "PARAM_REQUEST_LIST", "HEARTBEAT")
+AIRFRAME_MSGS = ("HIL_ACTUATOR_CONTROLS", "COMMAND_LONG", "COMMAND_INT", "PARAM_SET",
+                 "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "HEARTBEAT", "SET_MODE",
+                 "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
+                 "FILE_TRANSFER_PROTOCOL")
 #: message ids a ground agent reads from its airframe
 GROUND_MSGS = ("ODOMETRY", "HEARTBEAT", "STATUSTEXT", "COMMAND_ACK", "PARAM_VALUE",
                "SYS_STATUS", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED")

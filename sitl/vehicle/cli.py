@@ -53,7 +53,13 @@ from protocol.signing import (
 )
 from sitl.model.quaternion import quat_from_euler
 from sitl.model.state import POS, QUAT
-from sitl.vehicle.config import STATUS_REPORT_S, AirframeConfig, check_config, default
+from sitl.vehicle.config import (
+    PERSONALITIES,
+    STATUS_REPORT_S,
+    AirframeConfig,
+    check_config,
+    default,
+)
 from sitl.vehicle.loop import EventLoop, Shutdown
 from sitl.vehicle.sched import SCHED_CHOICES, set_scheduling
 from sitl.vehicle.signing_state import default_state_path
@@ -124,6 +130,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--physics-rate", type=float)
     g.add_argument("--control-rate", type=float)
     g.add_argument("--gravity", type=float)
+    p.add_argument("--personality", choices=PERSONALITIES, default="px4",
+                   help="px4: a PX4 vehicle with its onboard autopilot (default); generic: "
+                   "rotor thrusts only, MAV_AUTOPILOT_GENERIC")
     p.add_argument("--quiet", action="store_true", help="log errors only")
     p.add_argument("--log-file", default=None, help="also log to this file")
 
@@ -199,6 +208,7 @@ def config_from_args(a: argparse.Namespace, base: AirframeConfig | None = None) 
         report_s=a.report_s,
         spin_us=a.spin_us,
         sched=a.sched,
+        personality=a.personality,
     )
     check_config(cfg)
     return cfg

@@ -23,6 +23,7 @@ from protocol.params import PARAM_BY_NAME, motor_lag_stable
 from sitl.model.state import STATE_SIZE
 
 STATUS_REPORT_S = 5.0
+PERSONALITIES = ("px4", "generic")
 
 
 def default(name: str) -> float:
@@ -31,7 +32,7 @@ def default(name: str) -> float:
 
 
 def _initial_state() -> np.ndarray:
-    return np.array([0, 0, 10, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0], dtype=float)
+    return np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0], dtype=float)  # landed at the origin
 
 
 def _inertia() -> np.ndarray:
@@ -80,6 +81,7 @@ class AirframeConfig:
     spin_us: float = 0.0
     sched: str = "auto"
     label: str = ""
+    personality: str = "px4"  # HEARTBEAT identity: "px4" or "generic" (sitl.vehicle.streams)
 
 
 class Timing(NamedTuple):
@@ -161,9 +163,13 @@ def check_config(cfg: AirframeConfig) -> None:
     x0 = np.asarray(cfg.initial_state, dtype=float)
     if x0.shape != (STATE_SIZE,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"initial state: need {STATE_SIZE} finite numbers, got {x0.tolist()}")
+    if x0[2] < 0.0:
+        raise ValueError(f"initial altitude {x0[2]:g} m: below the ground (z = 0)")
+    if cfg.personality not in PERSONALITIES:
+        raise ValueError(f"personality {cfg.personality!r}: need one of {', '.join(PERSONALITIES)}")
     if not (math.isfinite(cfg.spin_us) and cfg.spin_us >= 0.0):
         raise ValueError(f"--spin-us {cfg.spin_us}: need a finite number >= 0")
 
 
 __all__ = ["AirframeConfig", "Timing", "STATUS_REPORT_S", "check_config", "control_timing",
-           "default", "inertia_ok", "motor_tau_ok", "INERTIA_PARAMS"]
+           "default", "inertia_ok", "motor_tau_ok", "INERTIA_PARAMS", "PERSONALITIES"]

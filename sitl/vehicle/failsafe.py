@@ -1,4 +1,6 @@
-"""The real-time failsafe: armed and no valid command for QS_FS_TIMEOUT.
+"""The real-time failsafe of direct actuator control: armed, the rotors driven by
+HIL_ACTUATOR_CONTROLS, and no valid one for QS_FS_TIMEOUT (the onboard autopilot's modes
+have their own: offboard loss -> HOLD, ``sitl.vehicle.commander``).
 
 QS_FS_ACTION 0 cuts the motors, 1 holds the hover thrust; the vehicle says so in a
 STATUSTEXT, reports system status CRITICAL at once (a HEARTBEAT on every link) and logs
@@ -29,12 +31,12 @@ class Failsafe:
 
     def due(self, v: Airframe, now: float) -> bool:
         """True when the failsafe must start now."""
-        return (v.armed and not self.active and not v.crashed
+        return (v.armed and not self.active and not v.crashed and v.commander.flies_rotors
                 and now - v.last_cmd_wall > self.timeout_s)
 
     def deadline(self, v: Airframe) -> float | None:
         """When the failsafe would start if no command comes (None: it cannot)."""
-        if v.armed and not self.active:
+        if v.armed and not self.active and v.commander.flies_rotors:
             return v.last_cmd_wall + self.timeout_s + 1e-4
         return None
 

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from protocol.mavlink import M
-from protocol.params import COUNTER_NAMES, PARAMS, ParamDef, param_id_bytes
+from protocol.params import COUNTER_NAMES, PARAM_BY_NAME, PARAMS, ParamDef, param_id_bytes
 from sitl.vehicle.config import INERTIA_PARAMS, inertia_ok, motor_tau_ok
 
 if TYPE_CHECKING:
@@ -53,6 +53,28 @@ _GET: dict[str, Callable[[Airframe], float]] = {
     "QS_CRASHED": lambda v: int(v.crashed),
 }
 _INERTIA = INERTIA_PARAMS
+#: the autopilot's and commander's parameters (PX4's names): their values live in the
+#: commander (``Commander.values``); the landing limits are also the physics'
+COMMANDER_PARAMS = tuple(p.name for p in PARAMS if p.name not in _GET
+                         and p.name not in COUNTER_NAMES)
+_LAND_LIMITS = {"QS_LAND_VZ_MAX": "land_vz_max", "QS_LAND_TILT_MAX": "land_tilt_max_deg"}
+
+
+def commander_values() -> dict[str, float]:
+    """The commander's parameters at their defaults."""
+    return {name: float(PARAM_BY_NAME[name].default) for name in COMMANDER_PARAMS}
+
+
+def _set_commander(name: str) -> Callable[[Airframe, float], bool]:
+    def setter(v: Airframe, x: float) -> bool:
+        if name in _LAND_LIMITS:
+            setattr(v.body, _LAND_LIMITS[name], float(x))
+        return v.commander.set_value(name, x)
+    return setter
+
+
+for _name in COMMANDER_PARAMS:
+    _GET[_name] = (lambda n: lambda v: v.commander.value(n))(_name)
 
 
 def _set_inertia(name: str) -> Callable[[Airframe, float], bool]:
@@ -144,6 +166,7 @@ _SET: dict[str, Callable[[Airframe, float], bool]] = {
     "QS_RESEND_MS": _set_resend,
     "QS_IMU_ACC_STD": _set_item(lambda v: v.streams.imu_std, 0),
     "QS_IMU_GYR_STD": _set_item(lambda v: v.streams.imu_std, 1),
+    **{name: _set_commander(name) for name in COMMANDER_PARAMS if PARAM_BY_NAME[name].writable},
 }
 assert set(_GET) | set(COUNTER_NAMES) == {p.name for p in PARAMS}
 assert set(_SET) == {p.name for p in PARAMS if p.writable}
@@ -180,4 +203,4 @@ class ParamServer:
         return ok
 
 
-__all__ = ["ParamServer"]
+__all__ = ["ParamServer", "COMMANDER_PARAMS", "commander_values"]

@@ -7,33 +7,60 @@ kernel takes. Pure math: no I/O.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
 from sitl.model.dynamics import hover_thrust_n, rk4_step
-from sitl.model.state import QUAT, RATE, VEL, Z
-from sitl.vehicle.config import AirframeConfig
+from sitl.model.state import QUAT, QUAT0, RATE, RATE0, VEL, VEL0, Z
+from sitl.vehicle.config import AirframeConfig, default
 
 #: a state or rotor thrust this large (or NaN, infinite) has diverged: a crash. Far beyond
 #: any flight (1e15 m, m/s, rad/s, N) and far inside float32 telemetry (3.4e38).
 STATE_LIMIT = 1e15
 #: what :func:`advance` returns
-FLYING, GROUND_CONTACT, NONFINITE = 0, 1, 2
+FLYING, GROUND_CONTACT, NONFINITE, TOUCHDOWN, LIFTOFF = 0, 1, 2, 3, 4
+#: the layout of :func:`advance`'s parameter vector ``P``
+P_SIZE = 26
 
 
 @njit(cache=True)
-def advance(X, motor, cmd, P, frozen, nsub):
-    """``nsub`` RK4 steps of ``sitl.model.dynamics.rk4_step`` in place: FLYING, or
-    GROUND_CONTACT (z <= 0) or NONFINITE (a value NaN, infinite or >= STATE_LIMIT in
-    magnitude: the step is not taken, X keeps the last finite state) on the step it happens.
+def _rest(x, level) -> None:
+    """On the ground: z = 0, still; with ``level`` the attitude is levelled (yaw kept)."""
+    x[Z] = 0.0
+    for c in range(3):
+        x[VEL0 + c] = 0.0
+        x[RATE0 + c] = 0.0
+    if level:
+        w, qx, qy, qz = x[QUAT0], x[QUAT0 + 1], x[QUAT0 + 2], x[QUAT0 + 3]
+        psi = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        x[QUAT0] = math.cos(0.5 * psi)
+        x[QUAT0 + 1] = 0.0
+        x[QUAT0 + 2] = 0.0
+        x[QUAT0 + 3] = math.sin(0.5 * psi)
+
+
+@njit(cache=True)
+def advance(X, motor, cmd, P, frozen, landed, nsub):
+    """``nsub`` RK4 steps of ``sitl.model.dynamics.rk4_step`` in place.
+
+    Returns FLYING; GROUND_CONTACT (z <= 0 too fast or too tilted: a crash) or NONFINITE (a
+    value NaN, infinite or >= STATE_LIMIT in magnitude: the step is not taken, X keeps the
+    last finite state) on the step it happens; else TOUCHDOWN or LIFTOFF when the vehicle
+    landed or left the ground during these steps. A touchdown (z <= 0 with a descent rate
+    at most ``P[24]`` m/s and a tilt whose cosine is at least ``P[25]``) is a landing: from
+    then on (``landed``) the ground carries the vehicle, which rests (z = 0, still, level)
+    until its rotors lift it (z > 0 after a step).
 
     ``P`` packs the parameters (few arguments: numba's call overhead grows with them):
-    ``[dt, g, mass, L, E, tau, J (9), Jinv (9)]``.
+    ``[dt, g, mass, L, E, tau, J (9), Jinv (9), land_vz_max, land_cos_tilt_min]``.
     """
     dt, g = P[0], P[1]
     mass, L, E, tau = P[2:3], P[3:4], P[4:5], P[5:6]
     J = P[6:15].reshape((1, 3, 3))
     Jinv = P[15:24].reshape((1, 3, 3))
+    event = FLYING
     for _ in range(nsub):
         Xn, Mn = rk4_step(X, motor, cmd, dt, mass, J, Jinv, L, E, tau, g, frozen)
         for i in range(Xn.shape[1]):
@@ -44,12 +71,26 @@ def advance(X, motor, cmd, P, frozen, nsub):
             if not abs(Mn[0, i]) < STATE_LIMIT:
                 frozen[0] = True
                 return NONFINITE
+        if landed[0]:
+            if Xn[0, Z] <= 0.0:  # the ground carries it: nothing moves but the rotors
+                Xn[0, :] = X[0, :]
+                _rest(Xn[0], False)
+            else:
+                landed[0] = False
+                event = LIFTOFF
         X[:, :] = Xn
         motor[:, :] = Mn
-        if not frozen[0] and X[0, Z] <= 0.0:
-            frozen[0] = True
-            return GROUND_CONTACT
-    return FLYING
+        if not frozen[0] and not landed[0] and X[0, Z] <= 0.0:
+            x = X[0]
+            cos_tilt = 1.0 - 2.0 * (x[QUAT0 + 1] ** 2 + x[QUAT0 + 2] ** 2)
+            if x[VEL0 + 2] >= -P[24] and cos_tilt >= P[25]:
+                landed[0] = True
+                _rest(x, True)
+                event = TOUCHDOWN
+            else:
+                frozen[0] = True
+                return GROUND_CONTACT
+    return event
 
 
 class Body:
@@ -61,7 +102,11 @@ class Body:
         self.X = np.array([np.asarray(cfg.initial_state, dtype=float)])
         self.motor = np.zeros((1, 4))  # thrusts produced, N (lag: follows cmd)
         self.cmd = np.zeros((1, 4))  # thrusts commanded, N
-        self.frozen = np.zeros(1, dtype=np.bool_)  # resting on the ground after contact
+        self.frozen = np.zeros(1, dtype=np.bool_)  # crashed: no more integration
+        # carried by the ground (a landed start at z = 0, or after a soft touchdown)
+        self.landed = np.array([self.X[0, Z] <= 0.0])
+        self.land_vz_max = default("QS_LAND_VZ_MAX")
+        self.land_tilt_max_deg = default("QS_LAND_TILT_MAX")
         self.mass = np.array([cfg.mass_kg])
         self.J = np.array([np.asarray(cfg.inertia_kg_m2, dtype=float)])
         self.Jinv = np.linalg.inv(self.J)
@@ -78,17 +123,22 @@ class Body:
     def pack(self) -> np.ndarray:
         """The parameter vector of :func:`advance` (rebuilt when a parameter changes)."""
         self.P = np.concatenate([[self.dt, self.g, self.mass[0], self.L[0], self.E[0],
-                                  self.tau[0]], self.J[0].ravel(), self.Jinv[0].ravel()])
+                                  self.tau[0]], self.J[0].ravel(), self.Jinv[0].ravel(),
+                                 [self.land_vz_max,
+                                  math.cos(math.radians(self.land_tilt_max_deg))]])
+        # the onboard autopilot's view (sitl.autopilot.autopilot_step)
+        self.phys = np.array([self.mass[0], self.g, self.L[0], self.E[0],
+                              self.fmin if not self.reversible else -self.fmax, self.fmax])
         return self.P
 
     def compile(self) -> None:
         """Compile (or load from numba's cache) :func:`advance` on copies of the state."""
         advance(self.X.copy(), self.motor.copy(), self.cmd.copy(), self.pack(),
-                self.frozen.copy(), 0)
+                self.frozen.copy(), self.landed.copy(), 0)
 
     def advance(self, nsub: int) -> int:
-        """``nsub`` physics steps: FLYING, GROUND_CONTACT or NONFINITE (:func:`advance`)."""
-        return advance(self.X, self.motor, self.cmd, self.P, self.frozen, nsub)
+        """``nsub`` physics steps: what :func:`advance` returns."""
+        return advance(self.X, self.motor, self.cmd, self.P, self.frozen, self.landed, nsub)
 
     def set_inertia(self, J: np.ndarray) -> None:
         self.J[0] = J
@@ -131,8 +181,9 @@ class Body:
 
     def specific_force(self, flying: bool) -> tuple[float, float, float]:
         """What an accelerometer reads, body FLU, m/s^2: the rotor thrust per mass while
-        ``flying``, else the support that carries g (held before start, or on the ground)."""
-        if flying:
+        ``flying`` (and not carried by the ground), else the support that carries g (held before
+        the start, or on the ground)."""
+        if flying and not self.landed[0]:
             m = self.motor[0]
             return 0.0, 0.0, float(m[0] + m[1] + m[2] + m[3]) / float(self.mass[0])
         w, x, y, z = self.X[0, QUAT].tolist()
@@ -140,4 +191,5 @@ class Body:
         return 2 * (x * z - w * y) * g, 2 * (y * z + w * x) * g, (w * w - x * x - y * y + z * z) * g
 
 
-__all__ = ["Body", "advance", "STATE_LIMIT", "FLYING", "GROUND_CONTACT", "NONFINITE"]
+__all__ = ["Body", "advance", "STATE_LIMIT", "FLYING", "GROUND_CONTACT", "NONFINITE",
+           "TOUCHDOWN", "LIFTOFF", "P_SIZE"]

@@ -33,10 +33,11 @@ from protocol.mavlink import M
 from protocol.params import COUNTER_NAMES, RX_DROP_COUNTERS
 from protocol.signing import StreamVerifier
 from sitl.vehicle import commands
+from sitl.vehicle.commander import Commander
 from sitl.vehicle.config import AirframeConfig, Timing, control_timing
 from sitl.vehicle.failsafe import Failsafe
-from sitl.vehicle.params import ParamServer
-from sitl.vehicle.physics import FLYING, NONFINITE, Body
+from sitl.vehicle.params import ParamServer, commander_values
+from sitl.vehicle.physics import GROUND_CONTACT, LIFTOFF, NONFINITE, TOUCHDOWN, Body
 from sitl.vehicle.signing_state import SigningState
 from sitl.vehicle.streams import GCS_STEP_STREAMS, STEP_STREAMS, Streams
 
@@ -69,6 +70,8 @@ class Airframe:
         self.body = Body(cfg, self.timing.dt_s)
         self.streams = Streams(cfg, self.body.X[0])
         self.params = ParamServer(self)
+        self.personality = cfg.personality
+        self.commander = Commander(self, commander_values())
         self.failsafe = Failsafe(cfg.fs_timeout_s, cfg.fs_action)
         self.motor_map = tuple(cfg.motor_map)
         self.resend_s = cfg.resend_ms / 1000.0
@@ -146,6 +149,26 @@ class Airframe:
 
     # -- status ---------------------------------------------------------------------------
     @property
+    def mode(self):
+        """The PX4 flight mode (``protocol.px4.Mode``)."""
+        return self.commander.mode
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE_* (EXTENDED_SYS_STATE)."""
+        return self.commander.landed_state()
+
+    def armable(self) -> str | None:
+        """None when arming would be accepted, else why not."""
+        return self.commander.arm_refusal()
+
+    def disarm(self, why: str) -> None:
+        if self.armed:
+            log.info("disarmed at t=%.3f s (%s)", self.t_us / 1e6, why)
+        self.armed = False
+        self.body.cmd[:] = 0.0
+
+    @property
     def system_status(self) -> int:
         if self.crashed or self.failsafe.active:
             return M.MAV_STATE_CRITICAL
@@ -194,7 +217,11 @@ class Airframe:
             self.body.cmd[0, :] = 0.0
             return
         outcome = self.body.advance(nsub)
-        if outcome != FLYING:
+        if outcome == TOUCHDOWN:
+            self.commander.on_touchdown()
+        elif outcome == LIFTOFF:
+            self.commander.on_liftoff()
+        elif outcome in (GROUND_CONTACT, NONFINITE):
             self._crash(outcome)
 
     def _crash(self, outcome: int) -> None:
@@ -213,6 +240,12 @@ class Airframe:
         log.error(text)
         self.statustext(M.MAV_SEVERITY_CRITICAL, text)
 
+    def step_setpoint(self) -> None:
+        """Lockstep: an offboard setpoint answered the current step: the onboard autopilot's
+        thrusts over one control period, then the next step's telemetry."""
+        self.commander.control()
+        self.step_lockstep()
+
     def step_lockstep(self) -> None:
         self.physics(self.nsub)
         self.k += 1
@@ -225,6 +258,8 @@ class Airframe:
         dt = self.body.dt
         n = 0
         while now >= self.rt_next and n < 10 * self.nsub:
+            if self.sub_step == 0:
+                self.commander.control()  # the onboard autopilot, once per control period
             self.physics(1)
             self.rt_next += dt
             self.sub_step += 1
@@ -281,6 +316,7 @@ class Airframe:
             body.command(thrusts)
         else:
             body.cmd[0, :] = 0.0
+        self.commander.on_direct()
         self.start_clock()
         if self.lockstep:
             self.step_lockstep()
