@@ -247,8 +247,8 @@ def statustext(severity: int, text: str):
 
 
 #: AUTOPILOT_VERSION capabilities of the GENERIC identity: MAVLink 2, and the parameter
-#: protocol's C-cast encoding of integers (``protocol.params``)
-CAPS_GENERIC = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+#: protocol's bytewise encoding of integers (``protocol.params.ParamDef.encode``)
+CAPS_GENERIC = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
 #: ... of the PX4 identity: also what its commander does (float parameters, COMMAND_INT,
 #: SET_ATTITUDE_TARGET and SET_POSITION_TARGET_LOCAL_NED offboard setpoints). Not FTP (it
 #: only answers NAK), missions, fences, rally points or actuator targets (RESERVED2), which

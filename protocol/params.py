@@ -12,6 +12,7 @@ Pure data: no I/O.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 from protocol.mavlink import M
@@ -19,8 +20,8 @@ from protocol.mavlink import M
 
 @dataclass(frozen=True)
 class ParamDef:
-    """One parameter: ``kind`` "real" (MAV_PARAM_TYPE_REAL32) or "int" (INT32, C-cast
-    encoding: the float field holds the integer's value); ``writable`` False = read-only
+    """One parameter: ``kind`` "real" (MAV_PARAM_TYPE_REAL32) or "int" (INT32, bytewise
+    encoding: the float field carries the integer's four bytes, :meth:`encode`); ``writable`` False = read-only
     (a PARAM_SET is answered with the unchanged value). A PARAM_SET is refused unless the
     value is finite and inside the range: ``minimum <= v <= maximum``, or
     ``minimum < v`` when ``minimum_exclusive`` (e.g. a mass must be > 0), and integral for
@@ -41,6 +42,26 @@ class ParamDef:
     @property
     def mav_type(self) -> int:
         return M.MAV_PARAM_TYPE_REAL32 if self.kind == "real" else M.MAV_PARAM_TYPE_INT32
+
+    def encode(self, value: float) -> float:
+        """``PARAM_VALUE.param_value`` of ``value``: PX4's bytewise encoding (an INT32's
+        four bytes carried in the float, as MAVSDK, QGroundControl and MAVProxy read a PX4
+        vehicle's integers), reals as they are."""
+        if self.kind == "real":
+            return float(value)
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+
+    def decode(self, raw: float) -> float:
+        """The value a ``param_value`` of this parameter carries (:meth:`encode` undone);
+        NaN when the float cannot hold one (a NaN or infinite raw value for an integer)."""
+        if self.kind == "real":
+            return float(raw)
+        if not math.isfinite(raw) and not math.isnan(raw):
+            return math.nan
+        try:
+            return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+        except (OverflowError, struct.error):
+            return math.nan
 
     def in_range(self, value: float) -> bool:
         """True for a finite value inside the range (integral for "int")."""

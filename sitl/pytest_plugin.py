@@ -23,6 +23,7 @@ the vehicle's layer.
 
 from __future__ import annotations
 
+import math
 import os
 import random
 import select
@@ -80,6 +81,15 @@ def payload(m) -> tuple[int, bytes]:
     buf = bytes(m.get_msgbuf())
     sig = 13 if buf[2] & 1 else 0
     return m.get_msgId(), buf[10:len(buf) - 2 - sig]
+
+
+def _wire_value(p, value: float) -> float:
+    """What a client puts in PARAM_SET: the encoded value (``ParamDef.encode``); a value an
+    integer cannot hold (NaN, 0.5, ...) goes raw, for the tests of refusals."""
+    if p.kind == "int" and not (math.isfinite(value) and float(value).is_integer()
+                                and -2**31 <= value < 2**31):
+        return float(value)
+    return p.encode(value)
 
 
 class MavClient:
@@ -183,13 +193,15 @@ class MavClient:
     def param_get(self, name: str, timeout: float = 3.0) -> float:
         self.send(self.mav.param_request_read_encode(self.target_sysid, 1,
                                                      param_id_bytes(name), -1))
-        return self.wait("PARAM_VALUE", timeout, lambda m: m.param_id == name).param_value
+        m = self.wait("PARAM_VALUE", timeout, lambda m: m.param_id == name)
+        return PARAMS[PARAM_INDEX[name]].decode(m.param_value)
 
     def param_set(self, name: str, value: float, timeout: float = 3.0) -> float:
         i = PARAM_INDEX[name]
         self.send(self.mav.param_set_encode(self.target_sysid, 1, param_id_bytes(name),
-                                            value, PARAMS[i].mav_type))
-        return self.wait("PARAM_VALUE", timeout, lambda m: m.param_id == name).param_value
+                                            _wire_value(PARAMS[i], value), PARAMS[i].mav_type))
+        m = self.wait("PARAM_VALUE", timeout, lambda m: m.param_id == name)
+        return PARAMS[i].decode(m.param_value)
 
     def params(self, timeout: float = 5.0) -> dict[str, float]:
         self.send(self.mav.param_request_list_encode(self.target_sysid, 1))
@@ -198,7 +210,8 @@ class MavClient:
         while len(got) < len(PARAMS) and time.monotonic() < end:
             for m in self.recv(end - time.monotonic()):
                 if m.get_type() == "PARAM_VALUE":
-                    got[m.param_id] = m.param_value
+                    got[m.param_id] = (PARAMS[PARAM_INDEX[m.param_id]].decode(m.param_value)
+                                       if m.param_id in PARAM_INDEX else m.param_value)
         return got
 
     def actuators_msg(self, time_usec: int, controls: Sequence[float], armed: bool = True,

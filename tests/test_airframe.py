@@ -243,7 +243,7 @@ def test_message_interval_and_request_message(airframe):
     assert ack.result == ACC and (ack.target_system, ack.target_component) == (255, 190)
     av = c.wait("AUTOPILOT_VERSION")
     assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    assert av.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     assert c.command(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1).result == ACC
     assert c.wait("AUTOPILOT_VERSION").uid == av.uid
     hp = request(c, M.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION")

@@ -288,3 +288,20 @@ def test_stream_verifier_checks_the_hash_before_the_timestamp():
     assert v.check(genuine[:-13], False, 1, 1) == "unsigned"
     newer = _frame(mav.heartbeat_encode(6, 8, 0, 0, 0), mav)
     assert v.check(newer, True, 1, 1) is None
+
+
+def test_integer_parameters_are_encoded_bytewise_as_px4_does():
+    """MAVSDK, QGroundControl and MAVProxy read a PX4 vehicle's INT32 parameters from the
+    float's bytes: ours are encoded so (and large counters stay exact)."""
+    import struct
+
+    from protocol.params import PARAM_BY_NAME
+
+    p = PARAM_BY_NAME["QS_LOCKSTEP"]
+    for v in (0, 1, 7, 2**24 + 1, 2**31 - 1, -5):
+        raw = p.encode(v)
+        assert struct.unpack("<i", struct.pack("<f", raw))[0] == v  # the tools' reading
+        assert p.decode(raw) == v
+    real = PARAM_BY_NAME["QS_MASS"]
+    assert real.encode(0.5) == 0.5 and real.decode(0.5) == 0.5
+    assert math.isnan(p.decode(math.inf))

@@ -78,7 +78,7 @@ def test_generic_builders_unchanged():
             ss.onboard_control_sensors_health) == (g, g, g)
     av = pm.autopilot_version(3)
     assert av.capabilities == (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                               | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+                               | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
     assert av.flight_sw_version == (0 << 24 | 1 << 16 | 0 << 8 | M.FIRMWARE_VERSION_TYPE_DEV)
 
 
@@ -236,11 +236,11 @@ def test_px4_autopilot_version_capabilities(airframe_factory):
     assert ack.result == ACC
     av = c.wait("AUTOPILOT_VERSION", 2.0)
     assert av.capabilities == pm.CAPS_PX4
-    for bit in ("MAVLINK2", "PARAM_ENCODE_C_CAST", "PARAM_FLOAT", "COMMAND_INT",
+    for bit in ("MAVLINK2", "PARAM_ENCODE_BYTEWISE", "PARAM_FLOAT", "COMMAND_INT",
                 "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"):
         assert av.capabilities & getattr(M, f"MAV_PROTOCOL_CAPABILITY_{bit}"), bit
     for bit in ("FTP", "MISSION_INT", "MISSION_FLOAT", "MISSION_FENCE", "MISSION_RALLY",
-                "RESERVED2", "TERRAIN", "FLIGHT_TERMINATION", "PARAM_ENCODE_BYTEWISE",
+                "RESERVED2", "TERRAIN", "FLIGHT_TERMINATION", "PARAM_ENCODE_C_CAST",
                 "SET_POSITION_TARGET_GLOBAL_INT"):  # what we do not do is not claimed
         assert not av.capabilities & getattr(M, f"MAV_PROTOCOL_CAPABILITY_{bit}"), bit
     assert av.flight_sw_version >> 8 == 0x000100 and av.uid & 0xFFFF == a.sysid

@@ -133,7 +133,8 @@ def test_param_attacks_refused_counted_and_telemetry_bit_for_bit(airframe_factor
         for name, value in ATTACKS:  # before the run: each answered with the old value
             attacker.send(_param_set(attacker.mav, name, value))
             got = attacker.wait("PARAM_VALUE", 3.0, lambda m, n=name: m.param_id == n)
-            assert got.param_value == pytest.approx(PARAMS[PARAM_INDEX[name]].default), name
+            p = PARAMS[PARAM_INDEX[name]]
+            assert p.decode(got.param_value) == pytest.approx(p.default), name
         for k in range(150):
             t = k * DT_US
             if k % 10 == 3:  # and again mid-run, between a step's telemetry and its command

@@ -86,7 +86,7 @@ def on_message(v: Airframe, link: MavlinkLink, msg, src_sys: int, src_comp: int,
         if i < 0:
             v.count("QS_RX_UNHANDLED")
             return True
-        ok = v.params.set(PARAMS[i], float(msg.param_value))
+        ok = v.params.set(PARAMS[i], PARAMS[i].decode(float(msg.param_value)))
         link.reply(v.params.value_msg(i), addr)
         return ok
     else:

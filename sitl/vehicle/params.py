@@ -185,7 +185,7 @@ class ParamServer:
     def value_msg(self, i: int):
         """PARAM_VALUE of parameter ``i``."""
         p = PARAMS[i]
-        return M.MAVLink_param_value_message(param_id_bytes(p.name), self.get(p.name),
+        return M.MAVLink_param_value_message(param_id_bytes(p.name), p.encode(self.get(p.name)),
                                              p.mav_type, len(PARAMS), i)
 
     def set(self, p: ParamDef, x: float) -> bool:
