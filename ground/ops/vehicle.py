@@ -20,7 +20,9 @@ from sitl.vehicle.config import AirframeConfig
 
 def add_airframe_arguments(p: argparse.ArgumentParser) -> None:
     """``--scenario`` and ``--aircraft``, then the vehicle's own options."""
-    p.add_argument("--scenario", default="hover", help="scenario name or TOML path")
+    p.add_argument("--scenario", default="landed",
+                   help="scenario name or TOML path (default: landed, one vehicle on the ground "
+                   "at the origin)")
     p.add_argument("--aircraft", type=int, default=None,
                    help="aircraft of the scenario, 1-based (default I+1)")
     add_vehicle_arguments(p)
