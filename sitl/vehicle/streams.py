@@ -291,7 +291,8 @@ def _attitude_controlled(v: Airframe) -> bool:
     c = getattr(v, "commander", None)
     if c is None:
         return True
-    return not (getattr(c, "direct", False) or getattr(c, "kind", None) == AP_RATES)
+    kind = getattr(c, "offboard_kind", getattr(c, "kind", None))  # what OFFBOARD flies
+    return not (getattr(c, "direct", False) or kind == AP_RATES)
 
 
 def armable(v: Airframe) -> bool:
