@@ -21,7 +21,8 @@ from protocol.mavlink import M
 @dataclass(frozen=True)
 class ParamDef:
     """One parameter: ``kind`` "real" (MAV_PARAM_TYPE_REAL32) or "int" (INT32, bytewise
-    encoding: the float field carries the integer's four bytes, :meth:`encode`); ``writable`` False = read-only
+    encoding: the float field carries the integer's four bytes, :meth:`encode`);
+    ``writable`` False = read-only
     (a PARAM_SET is answered with the unchanged value). A PARAM_SET is refused unless the
     value is finite and inside the range: ``minimum <= v <= maximum``, or
     ``minimum < v`` when ``minimum_exclusive`` (e.g. a mass must be > 0), and integral for

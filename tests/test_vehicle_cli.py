@@ -61,5 +61,8 @@ def test_scenario_to_vehicle_configuration():
     cfg = airframe_config_from_args(args)
     assert cfg.label == "paper[2]" and cfg.mass_kg == 0.7 and not cfg.reversible
     assert cfg.initial_state[6] == pytest.approx(2 ** -0.5)
-    hover = airframe_config_from_args(build_parser().parse_args(["airframe", "--instance", "4"]))
-    assert hover.label == "hover[1]" and hover.reversible and hover.sysid == 5
+    landed = airframe_config_from_args(build_parser().parse_args(["airframe", "--instance",
+                                                                 "4"]))
+    # the default: one vehicle on the ground at the origin, realistic rotors
+    assert landed.label == "landed[1]" and not landed.reversible and landed.sysid == 5
+    assert landed.initial_state[2] == 0.0 and landed.personality == "px4"

@@ -9,7 +9,9 @@ passes, exchanging what the next pass needs in between (over Zenoh in the ground
 2. ``pass_jerk``: + neighbour accelerations -> own jerk (needs fdot).
 3. ``command``: + neighbour jerks -> the full stage-1 row, then stage 2 and the rotor
    thrusts (:func:`ground.control.swarm.aircraft_command`: flyable: bounded attitude stage
-   and thrust-priority allocation; exact: (58) and (67)).
+   and thrust-priority allocation; exact: (58) and (67)); or, for the attitude link,
+   ``setpoint``: the full stage-1 row and the attitude setpoint
+   (:func:`ground.control.swarm.attitude_setpoint`) the vehicle's autopilot flies.
 
 Each pass is the centralised :func:`ground.control.swarm.swarm_stage1` restricted to one
 aircraft, with the neighbours given in ascending id order: a distributed run computes the
@@ -27,7 +29,7 @@ import numpy as np
 from ground.control.exact import DIAG_SIZE, S1_SIZE, stage1, thrust_derivative
 from ground.control.flyable import FlyableGains
 from ground.control.params import ControlParams, control_params
-from ground.control.swarm import aircraft_command
+from ground.control.swarm import AT_SIZE, aircraft_command, attitude_setpoint
 from sitl.model.quaternion import quat_normalize
 
 _NO_CHI = np.empty(0)
@@ -91,3 +93,14 @@ class AircraftControl:
         s1 = self._stage1(p, v, acc, jerk, nb_p, nb_v, nb_a, nb_j, eta_d, psi_d)
         rotors, flags = aircraft_command(s1, q, w, self.params, 0, self.diag)
         return rotors, int(flags)
+
+    def setpoint(self, p, v, q, w, acc, jerk, nb_p, nb_v, nb_a, nb_j, eta_d, psi_d,
+                 lead=None) -> np.ndarray:
+        """The attitude link's pass 3: the attitude setpoint row (``AT_*`` of
+        :mod:`ground.control.swarm`, paper frames, not rounded for the wire); ``lead`` (3,)
+        the attitude lead (default none)."""
+        s1 = self._stage1(p, v, acc, jerk, nb_p, nb_v, nb_a, nb_j, eta_d, psi_d)
+        out = np.empty(AT_SIZE)
+        attitude_setpoint(s1, self.params, 0,
+                          np.zeros(3) if lead is None else np.asarray(lead, dtype=float), out)
+        return out

@@ -24,7 +24,12 @@ from numba import njit
 
 from ground.control.exact import DIAG_SIZE, S1_SIZE, stage1, thrust_derivative
 from ground.control.params import ControlParams, stack_params
-from ground.control.swarm import aircraft_command
+from ground.control.swarm import (
+    AT_SIZE,
+    aircraft_command,
+    attitude_diagnostics,
+    attitude_setpoint,
+)
 from sitl.model.quaternion import quat_normalize
 from sitl.model.state import POS, QUAT, RATE, VEL
 
@@ -148,6 +153,27 @@ def batch_command(X: np.ndarray, acc: np.ndarray, jerk: np.ndarray, table: np.nd
         sat[i] = flags
 
 
+@njit(**_JIT)
+def batch_attitude(X: np.ndarray, acc: np.ndarray, jerk: np.ndarray, table: np.ndarray,
+                   use: np.ndarray, eta_d: np.ndarray, psi_d: np.ndarray, cp: ControlParams,
+                   lead: np.ndarray, at_out: np.ndarray, s1_out: np.ndarray,
+                   diag_out: np.ndarray) -> None:
+    """Pass 3 of the attitude link for every local agent: the full stage-1 row and the
+    attitude setpoint (``ground.control.swarm.attitude_setpoint``, rows ``at_out`` (n,
+    AT_SIZE), attitude lead rows ``lead`` (n, 3)) with the diagnostics; the onboard
+    autopilot does the rest."""
+    for i in range(X.shape[0]):
+        nb_p = _gather(table, use[i], 0)
+        nb_v = _gather(table, use[i], 3)
+        nb_a = _gather(table, use[i], 6)
+        nb_j = _gather(table, use[i], 9)
+        q = quat_normalize(X[i, QUAT])
+        stage1(X[i, POS], X[i, VEL], acc[i], jerk[i], nb_p, nb_v, nb_a, nb_j, -1, eta_d[i],
+               psi_d, cp, i, s1_out[i], np.empty(0))
+        attitude_setpoint(s1_out[i], cp, i, lead[i], at_out[i])
+        attitude_diagnostics(s1_out[i], q, X[i, RATE], diag_out[i])
+
+
 class BatchControl:
     """Parameters of every local agent (their :class:`AircraftControl` ``params`` stacked,
     i.e. from the airframes' parameters) and the work arrays of the three passes."""
@@ -165,6 +191,7 @@ class BatchControl:
         self.diag = np.zeros((n, DIAG_SIZE))
         self.rotors = np.zeros((n, 4))
         self.sat = np.zeros(n, dtype=np.int64)
+        self.at = np.zeros((n, AT_SIZE))
 
     def pass_acceleration(self, X, table, use, eta_d, psi_d) -> np.ndarray:
         batch_pass(0, X, self.acc, table, use, eta_d, psi_d, self.params, self.acc,
@@ -180,3 +207,10 @@ class BatchControl:
         batch_command(X, self.acc, self.jerk, table, use, eta_d, psi_d, self.params,
                       self.rotors, self.sat, self.s1, self.diag)
         return self.rotors, self.sat
+
+    def attitude(self, X, table, use, eta_d, psi_d, lead) -> np.ndarray:
+        """The attitude link's pass 3: the setpoint rows (n, AT_SIZE) (:func:`batch_attitude`;
+        ``lead`` (n, 3): each agent's attitude lead)."""
+        batch_attitude(X, self.acc, self.jerk, table, use, eta_d, psi_d, self.params,
+                       np.ascontiguousarray(lead, dtype=float), self.at, self.s1, self.diag)
+        return self.at

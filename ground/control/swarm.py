@@ -11,27 +11,56 @@ and the batched passes (:mod:`ground.control.batch`) all call it, so the four fo
 the same numbers from the same states. Which design runs is ``cp.flyable`` of the
 :class:`ground.control.params.ControlParams`.
 
+The attitude link (``--link attitude``, docs/attitude-link.md) stops after stage 1: each
+aircraft's setpoint is its desired attitude alpha_q (44)-(45), (24), its stage-1 thrust f
+(42) normalised by 4 f_max, and the yaw-rate feed-forward, the earth-z component of the
+desired attitude's angular velocity R1(alpha_q) vartheta (49)
+(:func:`attitude_setpoint`, rows in the ``AT_*`` layout); the vehicle's onboard autopilot
+(``sitl.autopilot``) flies it. :func:`wire_setpoint` is that setpoint as the vehicle
+decodes SET_ATTITUDE_TARGET (float32 fields, NED/FRD and back, the quaternion
+normalised): the arithmetic of ``protocol.setpoints`` repeated in compiled code (this
+package may not import the wire layer; tests/test_attitude_link.py keeps the two equal).
+
 Pure math: no I/O.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
 from ground.control.exact import (
+    D_ATT_ERR,
+    D_V2,
+    D_VT_B,
+    D_VT_B_DOT,
+    D_WBAR,
+    D_WBAR_DOT,
     S1_F,
     allocate_rotors,
+    desired_attitude,
+    error_quaternion,
     stage1,
     stage2_exact,
     thrust_derivative,
 )
 from ground.control.flyable import allocate_thrust_priority, flyable_stage2
 from ground.control.params import ControlParams
-from sitl.model.quaternion import quat_normalize
+from sitl.model.quaternion import R1, cross, matTvec, quat_multiply, quat_normalize
 from sitl.model.state import POS, QUAT, RATE, VEL
 
 _JIT = {"cache": True}
+
+# An attitude setpoint row (paper frames): quaternion body -> earth (4), collective thrust
+# normalised by 4 f_max in [0, 1], yaw-rate feed-forward about earth z (up) [rad/s].
+AT_Q = 0
+AT_THRUST = 4
+AT_YAWRATE = 5
+AT_SIZE = 6
+#: 1/sqrt(2) of the NED/FRD <-> ENU/FLU quaternion map (protocol.frames.S)
+_S = 1.0 / math.sqrt(2.0)
 
 
 @njit(**_JIT)
@@ -110,3 +139,96 @@ def swarm_control(
         rot, flags = aircraft_command(S1[i], Q[i], W[i], cp, i, DIAG[i])
         ROTOR[i] = rot
         SAT[i] = flags
+
+
+# -- the attitude link ----------------------------------------------------------------------
+@njit(**_JIT)
+def attitude_setpoint(s1: np.ndarray, cp: ControlParams, i: int, lead: np.ndarray,
+                      out: np.ndarray) -> None:
+    """The attitude setpoint (``AT_*`` row ``out``) of aircraft row ``i`` from its stage-1
+    row: alpha_q, f / (4 f_max) limited to [0, 1], and the yaw-rate feed-forward
+    ``yr = (R1(alpha_q) vartheta)_z`` (module docstring).
+
+    ``lead`` (3,) [s]: the attitude lead that carries the rest of the feed-forward, which
+    SET_ATTITUDE_TARGET cannot (PX4 reads only a yaw rate with an attitude): the body rate
+    of alpha_q without its earth-z part, ``r = vartheta - yr R1(alpha_q)^T e3``, is turned
+    into the rotation ``d = lead * r`` and the attitude sent is ``alpha_q (x) exp(d / 2)``.
+    With ``lead = 1 / (MC_ROLL_P, MC_PITCH_P, MC_YAW_P MC_YAW_WEIGHT)`` the vehicle's
+    attitude P loop, tracking alpha_q, asks for the rate ``r + yr R1^T e3 = vartheta``: the
+    full feed-forward (to first order in d). ``lead = 0``: alpha_q itself."""
+    alpha_q, vt, _ = desired_attitude(s1)
+    thrust = s1[S1_F] / (4.0 * cp.f_max[i])
+    Ra = R1(alpha_q)
+    yr = Ra[2, 0] * vt[0] + Ra[2, 1] * vt[1] + Ra[2, 2] * vt[2]
+    q = alpha_q
+    if lead[0] != 0.0 or lead[1] != 0.0 or lead[2] != 0.0:
+        d = np.empty(3)
+        for k in range(3):
+            d[k] = lead[k] * (vt[k] - yr * Ra[2, k])
+        ang = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+        if ang > 0.0:
+            sh = math.sin(0.5 * ang) / ang
+            q = quat_multiply(alpha_q, np.array([math.cos(0.5 * ang), sh * d[0], sh * d[1],
+                                                 sh * d[2]]))
+    for k in range(4):
+        out[AT_Q + k] = q[k]
+    out[AT_THRUST] = min(1.0, max(0.0, thrust))
+    out[AT_YAWRATE] = yr
+
+
+@njit(**_JIT)
+def wire_setpoint(at: np.ndarray, out: np.ndarray) -> None:
+    """The setpoint ``at`` as the vehicle flies it after SET_ATTITUDE_TARGET: q to NED/FRD
+    (protocol.frames), each field rounded to float32, the quaternion normalised and mapped
+    back (protocol.setpoints.attitude_target_to_paper); the same operations in the same
+    order, so the same bits."""
+    w, x, y, z = at[AT_Q], at[AT_Q + 1], at[AT_Q + 2], at[AT_Q + 3]
+    a = np.float64(np.float32(_S * (w + z)))
+    b = np.float64(np.float32(_S * (x + y)))
+    c = np.float64(np.float32(_S * (x - y)))
+    d = np.float64(np.float32(_S * (w - z)))
+    n = math.sqrt(a * a + b * b + c * c + d * d)
+    a, b, c, d = a / n, b / n, c / n, d / n
+    out[AT_Q] = _S * (a + d)
+    out[AT_Q + 1] = _S * (b + c)
+    out[AT_Q + 2] = _S * (b - c)
+    out[AT_Q + 3] = _S * (a - d)
+    out[AT_THRUST] = np.float64(np.float32(at[AT_THRUST]))
+    out[AT_YAWRATE] = -np.float64(np.float32(-at[AT_YAWRATE]))
+
+
+@njit(**_JIT)
+def attitude_diagnostics(s1: np.ndarray, q: np.ndarray, w: np.ndarray, diag: np.ndarray
+                         ) -> None:
+    """The stage-2 diagnostics (``D_*``) the log and V2 read, for the attitude link: the
+    attitude error terms and angle of z = conj(alpha_q) (x) q and R1(z)^T vartheta with its
+    derivative (what the rotor link would feed forward); no rate setpoint (onboard)."""
+    alpha_q, vt, vt_dot = desired_attitude(s1)
+    z = error_quaternion(alpha_q, q)
+    Rz = R1(z)
+    vt_b = matTvec(Rz, vt)
+    vt_b_dot = matTvec(Rz, vt_dot) - cross(w, vt_b)
+    diag[D_V2] = (z[0] - 1.0) ** 2 + z[1] ** 2 + z[2] ** 2 + z[3] ** 2
+    diag[D_ATT_ERR] = 2.0 * math.atan2(math.sqrt(z[1] ** 2 + z[2] ** 2 + z[3] ** 2), abs(z[0]))
+    diag[D_WBAR:D_WBAR + 3] = 0.0
+    diag[D_WBAR_DOT:D_WBAR_DOT + 3] = 0.0
+    diag[D_VT_B:D_VT_B + 3] = vt_b
+    diag[D_VT_B_DOT:D_VT_B_DOT + 3] = vt_b_dot
+
+
+@njit(**_JIT)
+def swarm_attitude(
+    X: np.ndarray, eta_d: np.ndarray, psi_d: np.ndarray, cp: ControlParams,
+    LEAD: np.ndarray, S1: np.ndarray, AT: np.ndarray, DIAG: np.ndarray,
+) -> None:
+    """Stage 1 of every aircraft on swarm state X (N,13), as :func:`swarm_control`, and
+    each aircraft's attitude setpoint AT (N, AT_SIZE) (:func:`attitude_setpoint` with lead
+    row LEAD[i], not yet rounded for the wire) and diagnostics DIAG."""
+    n = X.shape[0]
+    P, V, Q, W = unpack_swarm(X)
+    ACC = np.empty((n, 3))
+    JERK = np.empty((n, 3))
+    swarm_stage1(P, V, Q, W, eta_d, psi_d, cp, S1, ACC, JERK)
+    for i in range(n):
+        attitude_setpoint(S1[i], cp, i, LEAD[i], AT[i])
+        attitude_diagnostics(S1[i], Q[i], W[i], DIAG[i])

@@ -81,7 +81,14 @@ class Launcher:
                  extra_airframe: list[str] | None = None,
                  spin_us: float = DEFAULT_SPIN_US, signing: bool = True,
                  signing_key_file: str | None = None, zenoh_auth: bool = True,
-                 zenoh_config: str | None = None) -> None:
+                 zenoh_config: str | None = None, link: str = "rotors",
+                 attitude_lead: bool = True) -> None:
+        if link not in ("rotors", "attitude"):
+            raise ValueError(f"link must be rotors or attitude, got {link!r}")
+        if link == "attitude" and realtime:
+            raise ValueError("--link attitude is lockstep only (not with --realtime)")
+        self.link = link
+        self.attitude_lead = attitude_lead
         self.scenario_arg = scenario_arg
         self.n = n_aircraft
         self.out_dir = Path(out_dir)
@@ -152,6 +159,8 @@ class Launcher:
             g += ["--spin-us", repr(self.spin_us)]
         if self.duration is not None:
             g += ["--duration", str(self.duration)]
+        if self.link != "rotors":
+            g += ["--link", self.link, "--attitude-lead", "on" if self.attitude_lead else "off"]
         if self.quiet:
             g.append("--quiet")
         # The ground service's progress bar and log go to our stderr.
@@ -240,6 +249,13 @@ def main_run(args) -> int:
     from ground.scenario.loader import load_scenario
 
     scenario = load_scenario(args.scenario)
+    if getattr(args, "link", "rotors") == "attitude" and not args.realtime:
+        from ground.sim.fixed_step import attitude_link_refusal
+
+        why = attitude_link_refusal(scenario)
+        if why is not None:  # refused before anything starts
+            print(f"quadswarm run: {why}", file=sys.stderr)
+            return 2
     from ground.output.write import check_writable
 
     why = check_writable(Path(args.out))
@@ -255,7 +271,9 @@ def main_run(args) -> int:
                             zenoh_listen=getattr(args, "zenoh_listen", None), signing=signing,
                             signing_key_file=getattr(args, "signing_key_file", None),
                             zenoh_auth=getattr(args, "zenoh_auth", "on") != "off",
-                            zenoh_config=getattr(args, "zenoh_config", None))
+                            zenoh_config=getattr(args, "zenoh_config", None),
+                            link=getattr(args, "link", "rotors"),
+                            attitude_lead=getattr(args, "attitude_lead", "on") == "on")
     except ValueError as exc:
         print(f"quadswarm run: {exc}", file=sys.stderr)
         return 2

@@ -14,8 +14,10 @@ control period, or the current step's re-send); any other time is dropped and co
 a forged ``time_usec = 1e15`` cannot end a run. It reads the airframe's physical parameters
 with the parameter protocol (the controller uses those, not the scenario's, so
 heterogeneous swarms work), takes ODOMETRY as its state (NED/FRD -> the paper's frames in
-``protocol.frames``) and answers with HIL_ACTUATOR_CONTROLS. Message semantics:
-``docs/protocol.md``.
+``protocol.frames``) and answers with HIL_ACTUATOR_CONTROLS, or, on the attitude link
+(``link_kind="attitude"``, docs/attitude-link.md), with SET_ATTITUDE_TARGET (the stage-1
+attitude setpoint; its ``time_boot_ms`` is the step's ``time_usec // 1000``, which is how
+the vehicle knows the step it answers). Message semantics: ``docs/protocol.md``.
 
 Unsigned datagrams holding one ODOMETRY take the fast path
 (:func:`protocol.framing.fast_odometry`); everything else goes through the link's checked
@@ -37,12 +39,18 @@ from protocol import mavlink as pm
 from protocol.framing import HIL_ACTUATOR_CONTROLS, fast_odometry, hil_actuator_controls_payload
 from protocol.link import MavlinkLink, udp_socket
 from protocol.mavlink import M
-from protocol.params import param_id_text
+from protocol.params import PARAM_BY_NAME, param_id_text
+from protocol.setpoints import attitude_target_from_paper
 from protocol.zenoh_schema import FLAG_ARMED, FLAG_CRASHED, FLAG_FAILSAFE, encode_state
 
 #: after the last command of a step: the airframe re-sending that step's telemetry means
 #: the command was lost
 ROUND_COMMANDED = 4
+LINKS = ("rotors", "attitude")
+#: the attitude link's start-up phases (``Agent.phase``): streaming the step-0 setpoint
+#: (re-sent on every re-sent telemetry), switching (armed, OFFBOARD requested: no
+#: setpoint may reach the vehicle, it would answer step 0 in the mode it is in), flying
+PHASE_STREAM, PHASE_SWITCH, PHASE_FLYING = "stream", "switch", "flying"
 
 
 @dataclass
@@ -79,6 +87,7 @@ class Agent:
     link: MavlinkLink
     controller_name: str
     lockstep: bool = True  # take only the next step's telemetry (module docstring)
+    link_kind: str = "rotors"  # "rotors": HIL_ACTUATOR_CONTROLS; "attitude": SET_ATTITUDE_TARGET
     aircraft_id: int = field(init=False)
     stats: LinkStats = field(default_factory=LinkStats)
     # the airframe's parameters and the controller built from them
@@ -91,6 +100,8 @@ class Agent:
     reversible: bool = False
     # what the airframe reported
     arm_result: int | None = None  # COMMAND_ACK result of the last arm/disarm
+    mode_result: int | None = None  # COMMAND_ACK result of the last DO_SET_MODE
+    phase: str = PHASE_FLYING  # the attitude link's start-up phase (PHASE_*)
     armed: bool = False  # armed by us (the handshake completed)
     failsafe: bool = False  # its heartbeat says CRITICAL while armed
     crashed: bool = False  # its heartbeat said CRITICAL and disarmed (ground contact)
@@ -106,11 +117,16 @@ class Agent:
     round: int = 0  # 1..3: that order published; ROUND_COMMANDED: command sent
     last_command: bytes | None = None
     last_rotors: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    last_setpoint: np.ndarray | None = None  # attitude link: the step's AT_* row
     done: bool = False
 
     def __post_init__(self) -> None:
+        if self.link_kind not in LINKS:
+            raise ValueError(f"link_kind must be one of {LINKS}, got {self.link_kind!r}")
         self.aircraft_id = ports.system_id(self.instance)
         self.ctrl_rate = self.scenario.control_rate_hz
+        if self.link_kind == "attitude":
+            self.phase = PHASE_STREAM
 
     # -- link ---------------------------------------------------------------------------
     @property
@@ -178,12 +194,17 @@ class Agent:
 
     # -- what the airframe reports --------------------------------------------------------
     def on_param_value(self, m) -> None:
-        self.params[param_id_text(m.param_id)] = float(m.param_value)
+        name = param_id_text(m.param_id)
+        p = PARAM_BY_NAME.get(name)
+        self.params[name] = p.decode(float(m.param_value)) if p is not None else float(
+            m.param_value)
         self.param_count = m.param_count
 
     def on_command_ack(self, m) -> None:
         if m.command == M.MAV_CMD_COMPONENT_ARM_DISARM:
             self.arm_result = m.result
+        elif m.command == M.MAV_CMD_DO_SET_MODE:
+            self.mode_result = m.result
 
     def on_heartbeat(self, m) -> None:
         # The airframe reports CRITICAL both in failsafe (still armed) and after ground
@@ -225,13 +246,15 @@ class Agent:
     def take_odometry(self, m) -> bool:
         """Take the ODOMETRY of a new step (True); a repeat of the commanded step is
         answered with the command again."""
-        if self.done or self.control is None or not self.armed:
+        # The attitude link computes step 0's setpoint before arming (it is streamed first).
+        if self.done or self.control is None or not (self.armed or self.link_kind == "attitude"):
             return False
         if m.time_usec == self.time_usec:
-            if self.last_command is not None and self.round == ROUND_COMMANDED:
+            if (self.last_command is not None and self.round == ROUND_COMMANDED
+                    and self.phase != PHASE_SWITCH):
                 # The airframe re-sent: our answer was lost. A fresh frame (new sequence
                 # number and, with signing, timestamp: a byte copy would be a replay).
-                self.send_bytes(self.controls_message(self.last_rotors))
+                self.send_bytes(self.resend_frame())
                 self.stats.command_resends += 1
             return False
         if m.time_usec < self.time_usec:
@@ -271,6 +294,23 @@ class Agent:
                                                 pm.FLAG_LOCKSTEP)
         return self.link.pack_payload(*HIL_ACTUATOR_CONTROLS, payload)
 
+    def setpoint_frame(self, at: np.ndarray) -> bytes:
+        """The SET_ATTITUDE_TARGET frame of the attitude setpoint ``at`` (an ``AT_*`` row of
+        :mod:`ground.control.swarm`, paper frames) answering the current step:
+        ``time_boot_ms`` = the step's ``time_usec // 1000``, attitude with the yaw-rate
+        feed-forward (``protocol.setpoints.attitude_target_from_paper``); takes one sequence
+        number of the link."""
+        mask, q, rates, thrust = attitude_target_from_paper(at[0:4], float(at[4]),
+                                                            float(at[5]))
+        return self.link.pack(M.MAVLink_set_attitude_target_message(
+            self.time_usec // 1000, self.aircraft_id, 1, mask, q, *rates, thrust))
+
+    def resend_frame(self) -> bytes:
+        """A fresh frame of the current step's answer (the last command again)."""
+        if self.link_kind == "attitude":
+            return self.setpoint_frame(self.last_setpoint)
+        return self.controls_message(self.last_rotors)
+
     def commanded(self, rotors: np.ndarray, frame: bytes, t_sent: float,
                   duration_s: float) -> float:
         """Book the command ``frame`` (thrusts ``rotors``) sent at ``t_sent``
@@ -289,4 +329,5 @@ class Agent:
                             self.state, self.acc, self.jerk)
 
 
-__all__ = ["Agent", "LinkStats", "agent_link", "ROUND_COMMANDED"]
+__all__ = ["Agent", "LinkStats", "agent_link", "ROUND_COMMANDED", "LINKS", "PHASE_STREAM",
+           "PHASE_SWITCH", "PHASE_FLYING"]

@@ -33,6 +33,13 @@ def add_ground_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=duration_s, default=None, help="simulated seconds")
     p.add_argument("--out", type=Path, default=None, help="write log/summary/figures here")
     p.add_argument("--controller", choices=["exact", "flyable"], default=None)
+    p.add_argument("--link", choices=["rotors", "attitude"], default="rotors",
+                   help="rotors: HIL_ACTUATOR_CONTROLS rotor thrusts (default); attitude: "
+                        "SET_ATTITUDE_TARGET setpoints flown by the vehicle's onboard "
+                        "autopilot in OFFBOARD (lockstep only; docs/attitude-link.md)")
+    p.add_argument("--attitude-lead", choices=["on", "off"], default="on",
+                   help="--link attitude: carry the roll/pitch rate feed-forward in the "
+                        "attitude sent (on, default) or send alpha_q as it is (off)")
     p.add_argument("--signing-key-file", default=None)
     p.add_argument("--neighbour-timeout", type=float, default=0.5, metavar="S")
     p.add_argument("--max-extrapolation", type=float, default=0.5, metavar="S",
@@ -73,6 +80,15 @@ def main_ground(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 2
     scenario = load_scenario(args.scenario)
+    if args.link == "attitude":
+        if args.realtime:
+            print("quadswarm ground: --link attitude is lockstep only (not with --realtime)",
+                  file=sys.stderr)
+            return 2
+        if (args.controller or scenario.controller) != "flyable":
+            print("quadswarm ground: --link attitude flies the flyable controller's stage 1 "
+                  "(not --controller exact)", file=sys.stderr)
+            return 2
     instances = args.aircraft if args.aircraft else list(range(scenario.n_aircraft))
     bad = [i for i in instances if not 0 <= i < scenario.n_aircraft]
     if bad:
@@ -89,7 +105,8 @@ def main_ground(args: argparse.Namespace) -> int:
                         neighbour_timeout_s=args.neighbour_timeout, controller=args.controller,
                         startup_timeout_s=args.startup_timeout, spin_us=args.spin_us,
                         step_timeout_s=args.step_timeout,
-                        max_extrapolation_s=args.max_extrapolation)
+                        max_extrapolation_s=args.max_extrapolation, link=args.link,
+                        attitude_lead=args.attitude_lead == "on")
     try:
         summary = svc.run()
     except LinkError as exc:

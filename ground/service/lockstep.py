@@ -22,6 +22,14 @@ Defences (a sample on Zenoh is not trusted to be well-behaved):
   dropped and counted (memory and the per-step work bounded under a flood);
 * a watchdog (:meth:`Lockstep.check_stall`) stops a step that made no progress for
   ``step_timeout_s`` with :class:`StallError` naming the missing aircraft and round.
+
+The attitude link (``link="attitude"``, docs/attitude-link.md): round 3 ends with each
+agent's attitude setpoint instead of rotor thrusts, sent as SET_ATTITUDE_TARGET stamped
+with the step's ``time_boot_ms``; the vehicle's onboard autopilot computes the rotor
+thrusts from its true state. The rotor thrusts and saturation flags in this process's log
+are those of a replica of that autopilot (:class:`OnboardReplica`: the same code, gains
+and integrator reset, on the telemetry's float32 state), computed in the deferred
+bookkeeping after the setpoints went out.
 """
 
 from __future__ import annotations
@@ -33,12 +41,29 @@ from collections import Counter
 import numpy as np
 
 from ground.control.batch import BatchControl, normalised_controls
-from ground.service.agent import Agent
+from ground.control.swarm import AT_Q, AT_SIZE, AT_THRUST, AT_YAWRATE, wire_setpoint
+from ground.service.agent import PHASE_SWITCH, Agent
 from ground.service.bus import SwarmBus
 from ground.service.membership import Membership
 from ground.service.records import Records
 from ground.service.references import LocalReferences
+from ground.sim.fixed_step import attitude_lead
+from protocol.params import AUTOPILOT_PARAMS
 from protocol.zenoh_schema import PAYLOAD_FLOATS, PAYLOAD_POS, PAYLOAD_VEL, decode_fields
+from sitl.autopilot import (
+    AP_ATTITUDE,
+    SAT_CLAMP,
+    SAT_COLLECTIVE,
+    SAT_ROLL_PITCH,
+    SAT_YAW,
+    SP_Q,
+    SP_SIZE,
+    SP_THRUST,
+    SP_YAWRATE,
+    autopilot_step,
+    gains_from_params,
+    new_state,
+)
 
 log = logging.getLogger("quadswarm.ground")
 
@@ -49,6 +74,52 @@ STEP_WINDOW = 8
 STEP_TIMEOUT_S = 10.0
 #: conflicting samples kept for the summary (the first ones; all are counted)
 MAX_CONFLICT_RECORDS = 32
+
+
+#: the allocation's SAT_* bits of the autopilot's flags (what the rotor link counts)
+ALLOCATION_FLAGS = SAT_COLLECTIVE | SAT_ROLL_PITCH | SAT_YAW | SAT_CLAMP
+_AUTOPILOT_DEFAULTS = {p.name: p.default for p in AUTOPILOT_PARAMS}
+
+
+class OnboardReplica:
+    """The ground's replica of each local vehicle's onboard autopilot on the attitude link
+    (module docstring): gains from the vehicle's parameters as read at start-up (the
+    parameter table's defaults for any the vehicle did not list), integrators reset at
+    step 0 as the vehicle's are at arming. For the log and the summary only: the vehicle's
+    own thrusts are computed on its float64 state and are not sent back per step."""
+
+    def __init__(self, agents: list[Agent]) -> None:
+        self.G = []
+        self.phys = []
+        self.J = []
+        for a in agents:
+            p = a.params
+            self.G.append(gains_from_params(lambda k, p=p: p.get(k, _AUTOPILOT_DEFAULTS[k])))
+            cp = a.control.params
+            f_max = float(cp.f_max[0])
+            f_min = -f_max if a.reversible else float(p["QS_FMIN"])
+            self.phys.append(np.array([cp.mass[0], cp.g[0], cp.L[0], cp.E[0], f_min, f_max]))
+            self.J.append(np.ascontiguousarray(cp.J[0]))
+        self.dt = [a.period_us * 1e-6 for a in agents]
+        self.integ = [new_state() for _ in agents]
+        self.sp = np.full(SP_SIZE, np.nan)
+        self.wire = np.empty(AT_SIZE)
+
+    def rotors(self, X: np.ndarray, AT: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rotor thrusts (n, 4) and allocation flags (n,) for states X and setpoints AT."""
+        n = X.shape[0]
+        rot = np.zeros((n, 4))
+        sat = np.zeros(n, dtype=np.int64)
+        sp, wire = self.sp, self.wire
+        for i in range(n):
+            wire_setpoint(AT[i], wire)
+            sp[SP_Q:SP_Q + 4] = wire[AT_Q:AT_Q + 4]
+            sp[SP_THRUST] = wire[AT_THRUST]
+            sp[SP_YAWRATE] = wire[AT_YAWRATE]
+            flags = autopilot_step(X[i], AP_ATTITUDE, sp, self.G[i], self.integ[i], self.dt[i],
+                                   self.phys[i], self.J[i], rot[i])
+            sat[i] = flags & ALLOCATION_FLAGS
+        return rot, sat
 
 
 class StallError(RuntimeError):
@@ -85,8 +156,13 @@ class Lockstep:
 
     def __init__(self, agents: list[Agent], bus: SwarmBus, records: Records,
                  references: LocalReferences, members: Membership, *, duration_s: float,
-                 spin_s: float, step_timeout_s: float = STEP_TIMEOUT_S) -> None:
+                 spin_s: float, step_timeout_s: float = STEP_TIMEOUT_S,
+                 link: str = "rotors", attitude_lead: bool = True) -> None:
         self.agents = agents
+        self.link = link
+        self.attitude_lead = attitude_lead
+        self.replica: OnboardReplica | None = None
+        self.lead = np.zeros((len(agents), 3))  # the attitude link's leads (from the gains)
         self.bus = bus
         self.records = records
         self.references = references
@@ -126,6 +202,10 @@ class Lockstep:
         self.batch = BatchControl([a.control for a in agents], self.n)
         self.f_max = np.array([a.f_max for a in agents])
         self.reversible = np.array([a.reversible for a in agents])
+        if self.link == "attitude":
+            self.replica = OnboardReplica(agents)
+            self.lead = np.array([attitude_lead(G, self.attitude_lead)
+                                  for G in self.replica.G])
         self.t_progress = time.monotonic()
 
     # -- arrivals -------------------------------------------------------------------------
@@ -281,6 +361,9 @@ class Lockstep:
                 return
 
     def _command(self, T: np.ndarray) -> None:
+        if self.link == "attitude":
+            self._setpoints(T)
+            return
         agents = self.agents
         rotors, sat = self.batch.command(self.X, T, self.use, self.eta, self.psi)
         ctl, rotors = normalised_controls(rotors, self.f_max, self.reversible)
@@ -302,6 +385,27 @@ class Lockstep:
         # batch's work rows.
         self.deferred = (agents[0].time_usec, self.step, self.X, rotors, T, self.use)
 
+    def _setpoints(self, T: np.ndarray) -> None:
+        """The attitude link's round 3: every agent's SET_ATTITUDE_TARGET of the step, back
+        to back (none while an agent switches to OFFBOARD: the start-up sends it then)."""
+        agents = self.agents
+        at = self.batch.attitude(self.X, T, self.use, self.eta, self.psi, self.lead).copy()
+        frames = [a.setpoint_frame(at[i]) for i, a in enumerate(agents)]
+        t_sent = []
+        for a, f in zip(agents, frames, strict=True):
+            if a.phase != PHASE_SWITCH:
+                a.send_bytes(f)
+            t_sent.append(time.perf_counter())
+        latency = self.records.latency_us
+        zero = np.zeros(4)
+        for i, a in enumerate(agents):
+            a.last_setpoint = at[i]
+            latency.append(a.commanded(zero, frames[i], t_sent[i], self.duration_s))
+        self.spin_until = t_sent[-1] + self.spin_s
+        self.round = 0
+        self.t_progress = time.monotonic()
+        self.deferred = (agents[0].time_usec, self.step, self.X, at, T, self.use)
+
     def finish_step(self) -> None:
         """The commanded step's records, the next step's references and the step's sample
         tables freed (deferred from the command)."""
@@ -310,12 +414,17 @@ class Lockstep:
         t_us, step, X, rotors, T, use = self.deferred
         self.deferred = None
         bc = self.batch
-        self.records.record(self.agents, t_us * 1e-6, step, X, rotors, bc.sat, bc.s1,
+        sat = bc.sat
+        if self.replica is not None:  # attitude link: ``rotors`` holds the setpoints
+            rotors, sat = self.replica.rotors(X, rotors)
+            for i, a in enumerate(self.agents):
+                a.last_rotors = rotors[i]
+        self.records.record(self.agents, t_us * 1e-6, step, X, rotors, sat, bc.s1,
                             bc.diag, T[:, PAYLOAD_POS], use, self.ids)
         self.references.at((t_us + self.agents[0].period_us) * 1e-6)
         for k in [k for k in self.tables if k <= self.step]:
             del self.tables[k]
 
 
-__all__ = ["Lockstep", "StallError", "STEP_TIMEOUT_S", "STEP_WINDOW", "pair_active",
-           "pair_rows"]
+__all__ = ["Lockstep", "OnboardReplica", "StallError", "STEP_TIMEOUT_S", "STEP_WINDOW",
+           "pair_active", "pair_rows"]

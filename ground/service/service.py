@@ -87,8 +87,13 @@ class GroundService:
                  progress: bool | None = None, neighbour_timeout_s: float = 0.5,
                  controller: str | None = None, startup_timeout_s: float = STARTUP_TIMEOUT_S,
                  spin_us: float = 0.0, step_timeout_s: float = STEP_TIMEOUT_S,
-                 max_extrapolation_s: float = MAX_EXTRAPOLATION_S) -> None:
+                 max_extrapolation_s: float = MAX_EXTRAPOLATION_S, link: str = "rotors",
+                 attitude_lead: bool = True) -> None:
+        if link == "attitude" and realtime:
+            raise ValueError("--link attitude is lockstep only (not with --realtime)")
         self.scenario = scenario
+        self.link = link
+        self.attitude_lead = attitude_lead
         self.instances = sorted(instances)
         self.all_ids = [ports.system_id(i) for i in range(scenario.n_aircraft)]
         self.realtime = realtime
@@ -99,7 +104,7 @@ class GroundService:
         model = SwarmModel(scenario)
         self.bus = SwarmBus(zenoh, swarm, [ports.system_id(i) for i in self.instances])
         self.agents = [Agent(i, scenario, agent_link(i, bind_host, port_plan.offboard_remote(i),
-                                                     key), controller)
+                                                     key), controller, link_kind=link)
                        for i in self.instances]
         for a in self.agents:
             a.lockstep = not realtime
@@ -121,7 +126,8 @@ class GroundService:
         else:
             self.lockstep = Lockstep(self.agents, self.bus, self.records, refs, self.members,
                                      duration_s=self.duration, spin_s=self.spin_s,
-                                     step_timeout_s=step_timeout_s)
+                                     step_timeout_s=step_timeout_s, link=link,
+                                     attitude_lead=attitude_lead)
         self.stop_reason: str | None = None
         self.stalled: str | None = None  # the watchdog's message when the lockstep stalled
         self.loop_wall = math.nan
@@ -136,11 +142,17 @@ class GroundService:
         signal.signal(signal.SIGINT, self._on_signal)
         wall0 = time.perf_counter()
         try:
+            lock = self.lockstep
             StartUp(self.agents, self.bus, self.all_ids, poll=self.poll,
                     greet=self.send_heartbeats, stop_reason=lambda: self.stop_reason,
-                    timeout_s=self.startup_timeout).run()
-            if self.lockstep is not None:
-                self.lockstep.prepare()
+                    timeout_s=self.startup_timeout, link=self.link,
+                    advance=self._advance, waiting=lock.missing if lock else None,
+                    prepare=lock.prepare if lock and self.link == "attitude" else None).run()
+            if lock is not None:
+                if self.link == "attitude":  # prepared for step 0 during start-up
+                    lock.t_progress = time.monotonic()
+                else:
+                    lock.prepare()
             if self.out_dir is not None:
                 self.records.open_log(self.out_dir)  # rows streamed from now on
             t_loop = time.perf_counter()
@@ -267,16 +279,20 @@ class GroundService:
             else:
                 self.poll(0.0002 if lock.round else 0.05)
             if lock is not None:
-                # A round's own samples come back through the session at once: go on with
-                # them before waiting on the sockets again.
-                while True:
-                    lock.advance()
-                    if not self._drain_bus():
-                        break
+                self._advance()
             if self._status() and lock is not None:
                 lock.check_stall(self._last_status)
         if lock is not None:
             lock.finish_step()
+
+    def _advance(self) -> None:
+        """The lockstep rounds as far as the samples allow. A round's own samples come back
+        through the session at once: go on with them before waiting on the sockets again."""
+        lock = self.lockstep
+        while True:
+            lock.advance()
+            if not self._drain_bus():
+                break
 
     def _status(self) -> bool:
         """About once a second: progress, the swarm status on Zenoh and the log rows
@@ -314,6 +330,9 @@ class GroundService:
                    "rejected": self.rejected(),
                    "stalled": self.stalled,
                    "completed": all(a.done for a in self.agents) and self.stop_reason is None}
+        if self.link == "attitude":  # only then: the rotor link's summary keeps its keys
+            process["link"] = "attitude"
+            process["attitude_lead"] = self.attitude_lead
         return self.records.summary(mode, wall_s, self.duration, self.agents, process)
 
     def rejected(self) -> dict:

@@ -12,6 +12,24 @@ Start-up, for every agent of this process, within one deadline
    (MAV_CMD_SET_MESSAGE_INTERVAL -1; they stay on for other links, e.g. a GCS);
 4. members: every aircraft of the swarm has an agent alive on Zenoh;
 5. arm: MAV_CMD_COMPONENT_ARM_DISARM (again each 0.5 s) until accepted.
+
+The attitude link (docs/attitude-link.md) replaces step 5 by the way a companion computer
+starts PX4's offboard control, stream first, then the mode (:meth:`StartUp.offboard`):
+
+5a. step 0's setpoints: the lockstep rounds of step 0 on the telemetry the vehicles send
+    before their clock starts, each agent's SET_ATTITUDE_TARGET stamped time_boot_ms 0;
+5b. stream: that setpoint :data:`STREAM_COPIES` times more (and once per re-sent step-0
+    telemetry) while the vehicle is disarmed (it keeps it as its latest setpoint; its clock
+    does not run);
+5c. arm (as step 5); from here until OFFBOARD no setpoint may reach the vehicle: it would
+    answer step 0 in the mode it is in;
+5d. MAV_CMD_DO_SET_MODE (param1 = custom-mode flag, param2 = PX4's OFFBOARD main mode 6)
+    again each 0.5 s until the COMMAND_ACK is ACCEPTED;
+5e. the step-0 setpoint once more: the vehicle flies it over its first control period and
+    answers with step 1's telemetry; the run goes on in lockstep.
+
+It needs a control period of at least 1 ms (``time_boot_ms`` names the step); a vehicle
+with a shorter one is refused (:class:`LinkError`).
 """
 
 from __future__ import annotations
@@ -21,6 +39,7 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+from protocol import px4
 from protocol.mavlink import M
 from protocol.params import LINK_COUNTERS, param_id_bytes
 
@@ -35,6 +54,12 @@ STARTUP_TIMEOUT_S = 60.0
 POLL_S = 0.05
 PARAM_RETRY_S = 1.0
 ARM_RETRY_S = 0.5
+MODE_RETRY_S = 0.5
+#: the attitude link: copies of the step-0 setpoint sent before arming (stream first)
+STREAM_COPIES = 5
+STREAM_GAP_S = 0.01
+#: the attitude link: the shortest control period, us (time_boot_ms must name the step)
+MIN_PERIOD_US = 1000
 #: how long the end of a run waits for the airframes' counters, s
 COUNTERS_TIMEOUT_S = 2.0
 QUIET_STREAMS = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
@@ -59,8 +84,15 @@ class StartUp:
     def __init__(self, agents: list[Agent], bus: SwarmBus, all_ids: list[int], *,
                  poll: Callable[[float], None], greet: Callable[[], None],
                  stop_reason: Callable[[], str | None],
-                 timeout_s: float = STARTUP_TIMEOUT_S) -> None:
+                 timeout_s: float = STARTUP_TIMEOUT_S, link: str = "rotors",
+                 advance: Callable[[], None] | None = None,
+                 waiting: Callable[[], str] | None = None,
+                 prepare: Callable[[], None] | None = None) -> None:
         self.agents = agents
+        self.link = link
+        self.advance = advance  # the attitude link: take the lockstep rounds on
+        self.waiting = waiting  # ... and what they wait for, in words
+        self.prepare = prepare  # once the controllers are built (the lockstep's batch)
         self.bus = bus
         self.all_ids = all_ids
         self.poll = poll
@@ -81,9 +113,24 @@ class StartUp:
         self.parameters()
         for a in self.agents:
             a.build_controller()
+        if self.link == "attitude":
+            self.check_periods()
+        if self.prepare is not None:
+            self.prepare()
         self.quiet_streams()
         self.members()
-        self.arm()
+        if self.link == "attitude":
+            self.offboard()
+        else:
+            self.arm()
+
+    def check_periods(self) -> None:
+        short = [f"{a.aircraft_id} ({a.period_us} us)" for a in self.agents
+                 if a.period_us < MIN_PERIOD_US]
+        if short:
+            raise LinkError(
+                "--link attitude needs a control period >= 1 ms (SET_ATTITUDE_TARGET's "
+                "time_boot_ms names the step it answers); airframe(s) " + ", ".join(short))
 
     def heartbeats(self) -> None:
         agents = self.agents
@@ -135,6 +182,41 @@ class StartUp:
         log.info("armed %s", [a.aircraft_id for a in self.agents])
 
 
+    def offboard(self) -> None:
+        """Steps 5a-5e of the module docstring (the attitude link)."""
+        from ground.service.agent import PHASE_FLYING, PHASE_SWITCH, ROUND_COMMANDED
+
+        agents = self.agents
+        while not all(a.step == 0 and a.round == ROUND_COMMANDED for a in agents):
+            self.check("step 0's setpoints: waiting for "
+                       + (self.waiting() if self.waiting else "the rounds of step 0"))
+            self.poll(0.002)
+            self.advance()
+        for _ in range(STREAM_COPIES):
+            for a in agents:
+                a.send_bytes(a.resend_frame())
+                a.stats.command_resends += 1
+            self.poll(STREAM_GAP_S)
+        for a in agents:
+            a.phase = PHASE_SWITCH
+        self.arm()
+        last_req = 0.0
+        while any(a.mode_result != M.MAV_RESULT_ACCEPTED for a in agents):
+            self.check("OFFBOARD not accepted (DO_SET_MODE) by airframe(s) " + ", ".join(
+                str(a.aircraft_id) for a in agents if a.mode_result != M.MAV_RESULT_ACCEPTED))
+            if time.monotonic() - last_req > MODE_RETRY_S:
+                last_req = time.monotonic()
+                for a in agents:
+                    if a.mode_result != M.MAV_RESULT_ACCEPTED:
+                        _command(a, M.MAV_CMD_DO_SET_MODE, px4.FLAG_CUSTOM_MODE_ENABLED,
+                                 px4.MAIN_OFFBOARD, 0)
+            self.poll(POLL_S)
+        log.info("OFFBOARD %s", [a.aircraft_id for a in agents])
+        for a in agents:
+            a.phase = PHASE_FLYING
+            a.send_bytes(a.resend_frame())  # answers step 0: step 1's telemetry follows
+
+
 def finish_links(agents: list[Agent], poll: Callable[[float], None]) -> None:
     """Disarm, then read each airframe's link counters (``protocol.params.LINK_COUNTERS``)
     back over the parameter protocol into its agent's ``stats.airframe``."""
@@ -154,4 +236,5 @@ def finish_links(agents: list[Agent], poll: Callable[[float], None]) -> None:
                             if name in a.params}
 
 
-__all__ = ["StartUp", "LinkError", "STARTUP_TIMEOUT_S", "QUIET_STREAMS", "finish_links"]
+__all__ = ["StartUp", "LinkError", "STARTUP_TIMEOUT_S", "QUIET_STREAMS", "finish_links",
+           "MIN_PERIOD_US", "STREAM_COPIES"]
