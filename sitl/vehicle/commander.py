@@ -90,6 +90,13 @@ class Commander:
         self.flags = 0  # the allocation's SAT_* flags of the last step
         self.refused = 0  # setpoints dropped
 
+    def compile(self) -> None:
+        """Compile (or load from numba's cache) the autopilot before the ready line: a first
+        call mid-flight would stall the vehicle's clock for as long."""
+        body = self.v.body
+        autopilot_step(body.X[0].copy(), AP_POSITION, np.zeros(SP_SIZE), self.G,
+                       np.zeros(INTEG_SIZE), 0.004, body.phys, body.J[0].copy(), np.zeros(4))
+
     # -- parameters -----------------------------------------------------------------------
     def set_value(self, name: str, x: float) -> bool:
         self.values[name] = float(x)

@@ -113,6 +113,7 @@ class Airframe:
         if self.signing_state is not None:
             self.signing_state.open()
         self.body.compile()
+        self.commander.compile()
 
     def _open_link(self, name: str, port: int, peer: tuple[str, int] | None,
                    step_streams: dict, link_id: int) -> None:
