@@ -65,6 +65,13 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
                    help="exact mode: adaptive integrator")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--link", choices=["rotors", "attitude"], default="rotors",
+                   help="fixed step: rotors (the controller's rotor thrusts, default) or "
+                        "attitude (stage 1 -> attitude setpoints -> the onboard autopilot, "
+                        "as `quadswarm run --link attitude`; docs/attitude-link.md)")
+    p.add_argument("--attitude-lead", choices=["on", "off"], default="on",
+                   help="--link attitude: carry the roll/pitch rate feed-forward in the "
+                        "attitude sent (on, default) or send alpha_q as it is (off)")
     _add_overrides(p)
 
 
@@ -124,8 +131,21 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     check_out_dir(args.out)
     progress = False if args.quiet else None
     if args.exact:
+        if args.link != "rotors":
+            print("quadswarm sim: --link attitude is a fixed-step run (not with --exact)",
+                  file=sys.stderr)
+            return 2
         result = run_exact(scenario, duration_s=args.duration, method=args.method,
                            rtol=args.rtol, atol=args.atol, progress=progress)
+    elif args.link != "rotors":
+        from ground.sim.fixed_step import attitude_link_refusal
+
+        why = attitude_link_refusal(scenario)
+        if why is not None:
+            print(f"quadswarm sim: {why}", file=sys.stderr)
+            return 2
+        result = run_fixed_step(scenario, duration_s=args.duration, progress=progress,
+                                link=args.link, lead=args.attitude_lead == "on")
     else:
         result = run_fixed_step(scenario, duration_s=args.duration, progress=progress)
     paths = write_outputs(result, args.out, plots=not args.no_plots)
@@ -206,6 +226,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from sitl.bench import bench_airframe
 
         report = bench_airframe(quick=args.quick)
+    elif args.what == "compose":
+        from ground.bench.compose import DockerUnavailable, bench_compose
+
+        try:
+            report = bench_compose(quick=args.quick)
+        except DockerUnavailable as exc:
+            print(f"quadswarm bench compose: {exc}", file=sys.stderr)
+            return 2
     else:  # pragma: no cover - argparse restricts choices
         raise SystemExit(f"unknown benchmark {args.what}")
     if args.json:
@@ -239,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="redraw the figures of an output directory from its log")
     p.add_argument("dir", type=Path)
     p = sub.add_parser("bench", help="benchmarks (print sim-seconds per wall-second)")
-    p.add_argument("what", choices=["sim", "airframe", "run"])
+    p.add_argument("what", choices=["sim", "airframe", "run", "compose"])
     p.add_argument("--quick", action="store_true", help="short horizons (smoke test)")
     p.add_argument("--json", type=Path, default=None, help="also write the report as JSON")
     from ground.ops.vehicle import add_airframe_arguments
@@ -275,6 +303,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the ground's Zenoh JSON5 config (replaces the generated auth)")
     p.add_argument("--zenoh-listen", default=None, metavar="ENDPOINT",
                    help="the ground's Zenoh endpoint (default tcp/127.0.0.1:<free port>)")
+    p.add_argument("--link", choices=["rotors", "attitude"], default="rotors",
+                   help="rotors: the ground sends rotor thrusts (default); attitude: "
+                        "SET_ATTITUDE_TARGET setpoints flown by each vehicle's onboard "
+                        "autopilot in OFFBOARD (lockstep only; docs/attitude-link.md)")
+    p.add_argument("--attitude-lead", choices=["on", "off"], default="on",
+                   help="--link attitude: carry the roll/pitch rate feed-forward in the "
+                        "attitude sent (on, default) or send alpha_q as it is (off)")
     from ground.ops.router import add_router_arguments
 
     p = sub.add_parser("router", help="a Zenoh router (zenoh-python) from a JSON5 config")
