@@ -61,7 +61,7 @@ from ground.service.agent import Agent, agent_link
 from ground.service.bus import SwarmBus, ZenohOptions
 from ground.service.lockstep import STEP_TIMEOUT_S, Lockstep, StallError
 from ground.service.membership import Membership
-from ground.service.realtime import MAX_EXTRAPOLATION_S, RealTime
+from ground.service.realtime import MAX_EXTRAPOLATION_S, RealTime, warm_kernels
 from ground.service.records import Records, link_statistics
 from ground.service.references import LocalReferences
 from ground.service.startup import STARTUP_TIMEOUT_S, StartUp, finish_links
@@ -102,6 +102,9 @@ class GroundService:
         self.startup_timeout = startup_timeout_s
         controller = controller or scenario.controller
         model = SwarmModel(scenario)
+        if realtime:  # before this process shows itself on Zenoh (see warm_kernels)
+            warm_kernels(scenario, controller, LocalReferences(
+                model, scenario.reference.offsets_m, self.instances), self.instances[0])
         self.bus = SwarmBus(zenoh, swarm, [ports.system_id(i) for i in self.instances])
         self.agents = [Agent(i, scenario, agent_link(i, bind_host, port_plan.offboard_remote(i),
                                                      key), controller, link_kind=link)
