@@ -65,13 +65,9 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
                    help="exact mode: adaptive integrator")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--link", choices=["rotors", "attitude"], default="rotors",
-                   help="fixed step: rotors (the controller's rotor thrusts, default) or "
-                        "attitude (stage 1 -> attitude setpoints -> the onboard autopilot, "
-                        "as `quadswarm run --link attitude`; docs/attitude-link.md)")
-    p.add_argument("--attitude-lead", choices=["on", "off"], default="on",
-                   help="--link attitude: carry the roll/pitch rate feed-forward in the "
-                        "attitude sent (on, default) or send alpha_q as it is (off)")
+    from ground.service.args import add_link_arguments
+
+    add_link_arguments(p, ", in process (fixed step)")
     _add_overrides(p)
 
 
@@ -303,13 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the ground's Zenoh JSON5 config (replaces the generated auth)")
     p.add_argument("--zenoh-listen", default=None, metavar="ENDPOINT",
                    help="the ground's Zenoh endpoint (default tcp/127.0.0.1:<free port>)")
-    p.add_argument("--link", choices=["rotors", "attitude"], default="rotors",
-                   help="rotors: the ground sends rotor thrusts (default); attitude: "
-                        "SET_ATTITUDE_TARGET setpoints flown by each vehicle's onboard "
-                        "autopilot in OFFBOARD (lockstep only; docs/attitude-link.md)")
-    p.add_argument("--attitude-lead", choices=["on", "off"], default="on",
-                   help="--link attitude: carry the roll/pitch rate feed-forward in the "
-                        "attitude sent (on, default) or send alpha_q as it is (off)")
+    from ground.service.args import add_link_arguments
+
+    add_link_arguments(p, ", lockstep only")
     from ground.ops.router import add_router_arguments
 
     p = sub.add_parser("router", help="a Zenoh router (zenoh-python) from a JSON5 config")

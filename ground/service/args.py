@@ -20,6 +20,17 @@ from protocol import ports
 from protocol.signing import load_signing_key
 
 
+def add_link_arguments(p: argparse.ArgumentParser, what: str = "") -> None:
+    """``--link`` and ``--attitude-lead`` (``sim``, ``ground``, ``run``); ``what``: the
+    command's own words for the attitude link, after the shared ones."""
+    p.add_argument("--link", choices=["rotors", "attitude"], default="rotors",
+                   help="rotors: rotor thrusts from the ground (default); attitude: stage 1 "
+                        "as SET_ATTITUDE_TARGET setpoints flown by the vehicle's onboard "
+                        f"autopilot in OFFBOARD{what} (docs/attitude-link.md)")
+    p.add_argument("--attitude-lead", choices=["on", "off"], default="on",
+                   help="--link attitude: carry the roll/pitch rate feed-forward in the "
+                        "attitude sent (on, default) or send alpha_q as it is (off)")
+
 def add_ground_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True)
     p.add_argument("--aircraft", type=int, nargs="+", metavar="I", default=None,
@@ -33,13 +44,7 @@ def add_ground_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=duration_s, default=None, help="simulated seconds")
     p.add_argument("--out", type=Path, default=None, help="write log/summary/figures here")
     p.add_argument("--controller", choices=["exact", "flyable"], default=None)
-    p.add_argument("--link", choices=["rotors", "attitude"], default="rotors",
-                   help="rotors: HIL_ACTUATOR_CONTROLS rotor thrusts (default); attitude: "
-                        "SET_ATTITUDE_TARGET setpoints flown by the vehicle's onboard "
-                        "autopilot in OFFBOARD (lockstep only; docs/attitude-link.md)")
-    p.add_argument("--attitude-lead", choices=["on", "off"], default="on",
-                   help="--link attitude: carry the roll/pitch rate feed-forward in the "
-                        "attitude sent (on, default) or send alpha_q as it is (off)")
+    add_link_arguments(p, ", lockstep only")
     p.add_argument("--signing-key-file", default=None)
     p.add_argument("--neighbour-timeout", type=float, default=0.5, metavar="S")
     p.add_argument("--max-extrapolation", type=float, default=0.5, metavar="S",
