@@ -156,14 +156,15 @@ class SwarmBus:
     def fileno(self) -> int:
         return self._r
 
-    def drain(self) -> list[StateSample]:
-        """Every state sample received since the last call; malformed ones are counted.
+    def drain(self, limit: int | None = None) -> list[StateSample]:
+        """The state samples received since the last call (at most ``limit``, the oldest
+        first); malformed ones are counted.
 
         Samples of aircraft whose agents run in this process come back through the session
         like any other: agents learn of each other only over Zenoh.
         """
         self.clear_wake()
-        return [StateSample.from_fields(f) for f in self.drain_fields()]
+        return [StateSample.from_fields(f) for f in self.drain_fields(limit)]
 
     def clear_wake(self) -> None:
         """Empty the wake-up pipe (after select reported it)."""
@@ -173,14 +174,16 @@ class SwarmBus:
         except BlockingIOError:
             pass
 
-    def drain_fields(self) -> list[tuple]:
+    def drain_fields(self, limit: int | None = None) -> list[tuple]:
         """:meth:`drain` without building samples: ``decode_fields`` tuples
         ``(aircraft_id, sequence, order, flags, time_s, floats)``; malformed ones counted.
-        Leaves the wake-up pipe to :meth:`clear_wake` (a system call saved per call)."""
+        Leaves the wake-up pipe to :meth:`clear_wake` (a system call saved per call).
+        ``limit`` bounds the list: a flood waits in Zenoh's queue instead of being decoded
+        into Python objects all at once."""
         out = []
         recv = self._sub.try_recv
         ids = self._key_ids
-        while True:
+        while limit is None or len(out) < limit:
             sample = recv()
             if sample is None:
                 return out
@@ -203,6 +206,7 @@ class SwarmBus:
                 continue
             self.samples_rx += 1
             out.append(f)
+        return out
 
     def membership_changes(self) -> tuple[list[int], list[int]]:
         with self._lock:

@@ -61,10 +61,11 @@ from ground.service.agent import Agent, agent_link
 from ground.service.bus import SwarmBus, ZenohOptions
 from ground.service.lockstep import STEP_TIMEOUT_S, Lockstep, StallError
 from ground.service.membership import Membership
-from ground.service.realtime import MAX_EXTRAPOLATION_S, RealTime, warm_kernels
+from ground.service.realtime import MAX_EXTRAPOLATION_S, RealTime
 from ground.service.records import Records, link_statistics
 from ground.service.references import LocalReferences
 from ground.service.startup import STARTUP_TIMEOUT_S, StartUp, finish_links
+from ground.service.warm import warm_kernels
 from ground.sim.model import SwarmModel
 from ground.sim.progress import Progress
 from protocol import ports
@@ -74,6 +75,7 @@ log = logging.getLogger("quadswarm.ground")
 
 HEARTBEAT_S = 1.0
 STATUS_S = 1.0
+DRAIN_CHUNK = 256  # Zenoh samples taken into Python per drain (a bounded list)
 _yield = getattr(os, "sched_yield", lambda: time.sleep(0))
 
 
@@ -257,16 +259,21 @@ class GroundService:
             agent.on_heartbeat(m)
 
     def _drain_bus(self) -> int:
-        """Take the samples that arrived; how many."""
-        if self.rt is not None:
-            got = self.bus.drain()
-            for s in got:
-                self.rt.on_sample(s)
-            return len(got)
-        got = self.bus.drain_fields()
-        if got:
-            self.lockstep.on_fields(got)
-        return len(got)
+        """Take the samples that arrived, a chunk at a time (a flood of samples never
+        lives in Python all at once); how many."""
+        total = 0
+        while True:
+            if self.rt is not None:
+                got = self.bus.drain(DRAIN_CHUNK)
+                for s in got:
+                    self.rt.on_sample(s)
+            else:
+                got = self.bus.drain_fields(DRAIN_CHUNK)
+                if got:
+                    self.lockstep.on_fields(got)
+            total += len(got)
+            if len(got) < DRAIN_CHUNK:
+                return total
 
     def _loop(self) -> None:
         lock = self.lockstep
