@@ -277,6 +277,9 @@ def main_run(args) -> int:
     except ValueError as exc:
         print(f"quadswarm run: {exc}", file=sys.stderr)
         return 2
+    from ground.ops.warm import warm_caches
+
+    warm_caches(scenario, None if args.quiet else "quadswarm run")  # ground.ops.warm
     old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         try:

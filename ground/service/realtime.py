@@ -22,7 +22,6 @@ import time
 
 import numpy as np
 
-from ground.control.agent import AircraftControl
 from ground.service.agent import Agent
 from ground.service.bus import SwarmBus
 from ground.service.membership import Membership
@@ -133,25 +132,6 @@ class RealTime:
                             np.ones((1, len(P)), dtype=bool), np.array(ids, dtype=np.int64))
         self.bus.publish(agent.sample(3), agent.aircraft_id)
         agent.round = 0
-
-
-def warm_kernels(scenario, controller: str, references: LocalReferences, instance: int) -> None:
-    """Compile (or load from numba's cache) the controller's kernels before the process
-    shows itself on Zenoh: compiled at the first real-time step, they stall this process's
-    agents for as long, and the other processes' agents, which armed their airframes at the
-    same moment, then see them out of step. The types, not the values, decide what is
-    compiled: a stand-in controller of the scenario's airframe is enough."""
-    af = scenario.airframes[min(instance, len(scenario.airframes) - 1)]
-    c = AircraftControl(af.mass_kg, np.array(af.inertia_kg_m2, dtype=float), af.arm_length_m,
-                        af.yaw_coefficient_m, 0.0, af.rotor_thrust_max_n, scenario.g,
-                        scenario.gains, controller=controller)
-    x = np.array([0.0, 0.0, 10.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    none = np.zeros((0, 3))
-    p, v, q, w = x[POS], x[VEL], x[QUAT], x[RATE]
-    eta_d, psi_d = references.of(instance, 0.0)
-    acc = c.pass_acceleration(p, v, q, w, none, none, eta_d, psi_d)
-    jerk = c.pass_jerk(p, v, q, w, acc, none, none, none, eta_d, psi_d)
-    c.command(p, v, q, w, acc, jerk, none, none, none, none, eta_d, psi_d)
 
 
 def _stack(samples: list[StateSample], name: str) -> np.ndarray:

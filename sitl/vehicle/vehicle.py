@@ -112,6 +112,11 @@ class Airframe:
                             (cfg.gcs_remote_host, cfg.gcs_remote_port), GCS_STEP_STREAMS, 1)
         if self.signing_state is not None:
             self.signing_state.open()
+        self.compile()
+
+    def compile(self) -> None:
+        """Compile (or load from numba's cache) the physics and the autopilot; no sockets
+        needed (a launcher compiles once before it starts many vehicles)."""
         self.body.compile()
         self.commander.compile()
 

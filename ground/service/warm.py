@@ -1,0 +1,60 @@
+"""Compile (or load from numba's cache) the ground's kernels before they are needed.
+
+The types, not the values, decide what numba compiles: a stand-in controller of the
+scenario's airframe, a zero state and a two-aircraft table compile exactly what the real
+agents will call.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ground.control.agent import AircraftControl
+from ground.control.batch import BatchControl, normalised_controls
+from ground.service.references import LocalReferences
+from protocol.zenoh_schema import PAYLOAD_FLOATS
+from sitl.model.state import POS, QUAT, RATE, VEL
+
+_HOVER = np.array([0.0, 0.0, 10.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+
+def _stand_in(scenario, controller: str, instance: int) -> AircraftControl:
+    af = scenario.airframes[min(instance, len(scenario.airframes) - 1)]
+    return AircraftControl(af.mass_kg, np.array(af.inertia_kg_m2, dtype=float),
+                           af.arm_length_m, af.yaw_coefficient_m, 0.0, af.rotor_thrust_max_n,
+                           scenario.g, scenario.gains, controller=controller)
+
+
+def warm_kernels(scenario, controller: str, references: LocalReferences, instance: int) -> None:
+    """The real-time agents' kernels (:mod:`ground.service.realtime`), before the process
+    shows itself on Zenoh: compiled at the first real-time step, they stall this process's
+    agents for as long, and the other processes' agents, which armed their airframes at the
+    same moment, then see them out of step."""
+    c = _stand_in(scenario, controller, instance)
+    x = _HOVER
+    none = np.zeros((0, 3))
+    p, v, q, w = x[POS], x[VEL], x[QUAT], x[RATE]
+    eta_d, psi_d = references.of(instance, 0.0)
+    acc = c.pass_acceleration(p, v, q, w, none, none, eta_d, psi_d)
+    jerk = c.pass_jerk(p, v, q, w, acc, none, none, none, eta_d, psi_d)
+    c.command(p, v, q, w, acc, jerk, none, none, none, none, eta_d, psi_d)
+
+
+def warm_lockstep_kernels(scenario, controller: str, references: LocalReferences,
+                          instance: int) -> None:
+    """The lockstep's batched passes (:class:`ground.control.batch.BatchControl`) for
+    both links, with one neighbour in the table."""
+    bc = BatchControl([_stand_in(scenario, controller, instance)], 2)
+    X = _HOVER[None, :].copy()
+    T = np.zeros((2, PAYLOAD_FLOATS))
+    use = np.array([[False, True]])
+    eta, psi = references.at(0.0)
+    eta = np.ascontiguousarray(eta[:1])
+    bc.pass_acceleration(X, T, use, eta, psi)
+    bc.pass_jerk(X, T, use, eta, psi)
+    rotors, _sat = bc.command(X, T, use, eta, psi)
+    normalised_controls(rotors, np.ones(1), np.zeros(1, dtype=bool))
+    bc.attitude(X, T, use, eta, psi, np.zeros((1, 3)))
+
+
+__all__ = ["warm_kernels", "warm_lockstep_kernels"]
