@@ -127,6 +127,11 @@ class Launcher:
         return env
 
     def start(self) -> None:
+        from ground.ops.warm import warm_caches
+        from ground.scenario.loader import load_scenario
+
+        # once here, not in every child at once (ground.ops.warm)
+        warm_caches(load_scenario(self.scenario_arg), None if self.quiet else "quadswarm run")
         self.out_dir.mkdir(parents=True, exist_ok=True)
         logs = self.out_dir / "logs"
         logs.mkdir(exist_ok=True)
@@ -277,9 +282,6 @@ def main_run(args) -> int:
     except ValueError as exc:
         print(f"quadswarm run: {exc}", file=sys.stderr)
         return 2
-    from ground.ops.warm import warm_caches
-
-    warm_caches(scenario, None if args.quiet else "quadswarm run")  # ground.ops.warm
     old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         try:
