@@ -331,7 +331,8 @@ def test_realtime_link_loss_fails_safe_and_the_rest_keep_separation(netns_ok, tm
         if i != lost:
             early = [t for t in _failsafe_times(sw.procs[f"airframe-{i}"].err())
                      if t < duration - 1e-6]
-            assert not early, sw.procs[f"airframe-{i}"].text()
+            assert not early, "\n".join([sw.procs[f"airframe-{i}"].text(),
+                                         *(sw.procs[g].text() for g in SPLIT)])
     sa, sb = sw.summary("ground-a"), sw.summary("ground-b")
     for s in (sa, sb):
         assert s["mode"] == "distributed-realtime" and s["completed"] is True, s

@@ -16,7 +16,7 @@ import time
 
 from ground.ops.vehicle import airframe_config_from_scenario
 from ground.service.references import LocalReferences
-from ground.service.warm import warm_kernels, warm_lockstep_kernels
+from ground.service.warm import warm_kernels, warm_lockstep_kernels, warm_records_kernels
 from ground.sim.model import SwarmModel
 from sitl.vehicle.vehicle import Airframe
 
@@ -41,9 +41,11 @@ def warm_caches(scenario, announce: str | None = None) -> float:
         notice.start()
     try:
         Airframe(airframe_config_from_scenario(scenario, 0)).compile()
-        refs = LocalReferences(SwarmModel(scenario), scenario.reference.offsets_m, [0])
+        model = SwarmModel(scenario)
+        refs = LocalReferences(model, scenario.reference.offsets_m, [0])
         warm_kernels(scenario, scenario.controller, refs, 0)
         warm_lockstep_kernels(scenario, scenario.controller, refs, 0)
+        warm_records_kernels(model)
     finally:
         if notice is not None:
             notice.cancel()

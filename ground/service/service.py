@@ -65,7 +65,7 @@ from ground.service.realtime import MAX_EXTRAPOLATION_S, RealTime
 from ground.service.records import Records, link_statistics
 from ground.service.references import LocalReferences
 from ground.service.startup import STARTUP_TIMEOUT_S, StartUp, finish_links
-from ground.service.warm import warm_kernels
+from ground.service.warm import warm_kernels, warm_records_kernels
 from ground.sim.model import SwarmModel
 from ground.sim.progress import Progress
 from protocol import ports
@@ -75,6 +75,7 @@ log = logging.getLogger("quadswarm.ground")
 
 HEARTBEAT_S = 1.0
 STATUS_S = 1.0
+HOLDUP_S = 0.2  # a real-time loop iteration longer than this is logged (_held_up)
 DRAIN_CHUNK = 256  # Zenoh samples taken into Python per drain (a bounded list)
 _yield = getattr(os, "sched_yield", lambda: time.sleep(0))
 
@@ -107,6 +108,7 @@ class GroundService:
         if realtime:  # before this process shows itself on Zenoh (see warm_kernels)
             warm_kernels(scenario, controller, LocalReferences(
                 model, scenario.reference.offsets_m, self.instances), self.instances[0])
+            warm_records_kernels(model)
         self.bus = SwarmBus(zenoh, swarm, [ports.system_id(i) for i in self.instances])
         self.agents = [Agent(i, scenario, agent_link(i, bind_host, port_plan.offboard_remote(i),
                                                      key), controller, link_kind=link)
@@ -136,6 +138,7 @@ class GroundService:
         self.stop_reason: str | None = None
         self.stalled: str | None = None  # the watchdog's message when the lockstep stalled
         self.loop_wall = math.nan
+        self.holdups: list[dict] = []  # real time: loop iterations that took too long
         self.progress = Progress(self.duration, f"ground {scenario.name}", progress)
         self._last_hb = 0.0
         self._last_status = 0.0
@@ -279,21 +282,35 @@ class GroundService:
         lock = self.lockstep
         agents = self.agents
         while not self._stopping and not all(a.done for a in agents):
+            if lock is None:  # real time
+                t0 = time.monotonic()
+                self.poll(0.05)
+                self._held_up(time.monotonic() - t0, self._status())
+                continue
             # Samples from other processes arrive in Zenoh's FIFO without waking select:
             # poll briefly while the agents wait for them.
-            if lock is None:
-                self.poll(0.05)
-            elif not lock.round and time.perf_counter() < lock.spin_until:
+            if not lock.round and time.perf_counter() < lock.spin_until:
                 self.poll(0.0)  # spinning for the step's telemetry (spin_us)
                 _yield()
             else:
                 self.poll(0.0002 if lock.round else 0.05)
-            if lock is not None:
-                self._advance()
-            if self._status() and lock is not None:
+            self._advance()
+            if self._status():
                 lock.check_stall(self._last_status)
         if lock is not None:
             lock.finish_step()
+
+    def _held_up(self, took: float, status: bool) -> None:
+        """Real time: an iteration of the loop (a poll of at most 50 ms and the work it
+        found) that took longer than HOLDUP_S held every agent's commands up for as long;
+        logged and kept for the summary (the airframes' failsafe starts at 0.5 s)."""
+        if took < HOLDUP_S:
+            return
+        t = min((a.time_s for a in self.agents), default=0.0)
+        log.warning("real-time loop held up %.3f s at t=%.3f s%s", took, t,
+                    " (with the status)" if status else "")
+        if len(self.holdups) < 100:
+            self.holdups.append({"took_s": round(took, 4), "time_s": t, "status": status})
 
     def _advance(self) -> None:
         """The lockstep rounds as far as the samples allow. A round's own samples come back
@@ -339,6 +356,7 @@ class GroundService:
                    "spin_us": self.spin_s * 1e6,
                    "rejected": self.rejected(),
                    "stalled": self.stalled,
+                   "loop_holdups": self.holdups,
                    "completed": all(a.done for a in self.agents) and self.stop_reason is None}
         if self.link == "attitude":  # only then: the rotor link's summary keeps its keys
             process["link"] = "attitude"

@@ -11,7 +11,10 @@ import numpy as np
 
 from ground.control.agent import AircraftControl
 from ground.control.batch import BatchControl, normalised_controls
+from ground.control.exact import DIAG_SIZE, S1_GUARD, S1_SIZE
 from ground.service.references import LocalReferences
+from ground.sim.metrics import RunStats
+from ground.sim.model import Diagnostics, SwarmModel
 from protocol.zenoh_schema import PAYLOAD_FLOATS
 from sitl.model.state import POS, QUAT, RATE, VEL
 
@@ -37,7 +40,28 @@ def warm_kernels(scenario, controller: str, references: LocalReferences, instanc
     eta_d, psi_d = references.of(instance, 0.0)
     acc = c.pass_acceleration(p, v, q, w, none, none, eta_d, psi_d)
     jerk = c.pass_jerk(p, v, q, w, acc, none, none, none, eta_d, psi_d)
-    c.command(p, v, q, w, acc, jerk, none, none, none, none, eta_d, psi_d)
+    rotors, _sat = c.command(p, v, q, w, acc, jerk, none, none, none, none, eta_d, psi_d)
+    normalised_controls(rotors[None, :], np.ones(1), np.zeros(1, dtype=bool))
+
+
+def warm_records_kernels(model: SwarmModel) -> None:
+    """The records' kernels (:mod:`ground.service.records`: the statistics folded every few
+    hundred steps, the log rows made about once a second): loaded at the first status,
+    they held a real-time ground up for tens of milliseconds (more on a loaded machine)."""
+    n = model.n
+    X = np.repeat(_HOVER[None, :], n, axis=0)
+    X[:, 0] = np.arange(n)  # apart: a real minimum distance
+    one = np.zeros(1)
+    stats = RunStats(n)
+    stats.push((0,), [1], 0.0, X[:1], np.zeros((1, 4)), np.zeros(1, dtype=np.int64), one,
+               one, X[1:2, POS], np.ones((1, 1), dtype=bool), np.array([2], dtype=np.int64),
+               active=one, chi_min=np.full(1, np.inf))
+    stats.flush()
+    stats.separation(0.0, X)
+    S1, DIAG = np.zeros((n, S1_SIZE)), np.zeros((n, DIAG_SIZE))
+    sat = np.zeros(n, dtype=np.int64)
+    model.log_row(0.0, X, Diagnostics(S1, np.zeros((n, 4)), DIAG),
+                  extra=np.stack([sat, S1[:, S1_GUARD]], axis=1))
 
 
 def warm_lockstep_kernels(scenario, controller: str, references: LocalReferences,
@@ -57,4 +81,4 @@ def warm_lockstep_kernels(scenario, controller: str, references: LocalReferences
     bc.attitude(X, T, use, eta, psi, np.zeros((1, 3)))
 
 
-__all__ = ["warm_kernels", "warm_lockstep_kernels"]
+__all__ = ["warm_kernels", "warm_lockstep_kernels", "warm_records_kernels"]
