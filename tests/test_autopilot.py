@@ -448,8 +448,13 @@ def test_the_shared_stages_compute_what_flyable_computed_bit_for_bit():
 
 
 #: sha256 of the 2 s fixed-step paper run's trajectory and rotor columns, recorded with
-#: ground/control/flyable.py as it was before the autopilot took over its stages
-PAPER_2S_DIGEST = "26fb16032891a7e23750487053d6cfc5f6af32381cf53d9f25631163a31e7fde"
+#: ground/control/flyable.py as it was before the autopilot took over its stages (9db3c83^),
+#: one per kind of machine: the last bits depend on the CPU (numpy's and the C library's
+#: SIMD dispatch), not on our code. On another kind, record it from 9db3c83^ the same way.
+PAPER_2S_DIGESTS = {
+    "26fb16032891a7e23750487053d6cfc5f6af32381cf53d9f25631163a31e7fde": "2026-12-16 VM",
+    "02486cf1316ceccf1277d7864e9d74d950d875f02c8e225a53e8e6788fd0b786": "2026-12-18 AMD EPYC",
+}
 _COLS = ("x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "qw", "qx", "qy", "qz",
          "p_rad_s", "q_rad_s", "r_rad_s", "f1_n", "f2_n", "f3_n", "f4_n")
 
@@ -463,4 +468,6 @@ def test_the_flyable_paper_run_is_unchanged_bit_for_bit():
             if c.startswith("a") and c.split("_", 1)[1] in _COLS]
     assert len(cols) == 6 * len(_COLS)
     a = np.ascontiguousarray(r.rows[:, cols], dtype="<f8")
-    assert hashlib.sha256(a.tobytes()).hexdigest() == PAPER_2S_DIGEST
+    digest = hashlib.sha256(a.tobytes()).hexdigest()
+    assert digest in PAPER_2S_DIGESTS, (
+        f"{digest}: not the pre-move run's digest on any machine recorded (PAPER_2S_DIGESTS)")
