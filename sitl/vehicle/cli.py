@@ -133,6 +133,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--personality", choices=PERSONALITIES, default="px4",
                    help="px4: a PX4 vehicle with its onboard autopilot (default); generic: "
                    "rotor thrusts only, MAV_AUTOPILOT_GENERIC")
+    p.add_argument("--backend", choices=["mavlink", "ardupilot"], default="mavlink",
+                   help="mavlink: the PX4-style MAVLink vehicle (default); ardupilot: the "
+                   "physics behind ArduPilot SITL's JSON interface (docs/ardupilot.md)")
+    p.add_argument("--json-port", type=int, default=None,
+                   help="--backend ardupilot: UDP port (default 9002+10*I; 0: any free port)")
     p.add_argument("--quiet", action="store_true", help="log errors only")
     p.add_argument("--log-file", default=None, help="also log to this file")
 
@@ -238,8 +243,13 @@ def setup_logging(quiet: bool, log_file: str | None) -> None:
             lg.addHandler(hd)
 
 
-def run(cfg: AirframeConfig) -> int:
-    """Open the sockets, print the ready line, run until SIGINT/SIGTERM."""
+def run(cfg: AirframeConfig, backend: str = "mavlink", json_port: int | None = None) -> int:
+    """Open the sockets, print the ready line, run until SIGINT/SIGTERM (``backend``
+    "ardupilot": ``sitl.vehicle.ardupilot_backend`` on ``json_port``)."""
+    if backend == "ardupilot":
+        from sitl.vehicle.ardupilot_backend import run_ardupilot
+
+        return run_ardupilot(cfg, json_port)
     af = Airframe(cfg)
     af.open()
     af.sched = set_scheduling(cfg.sched, cfg.lockstep)
@@ -275,7 +285,7 @@ def run_from_args(a: argparse.Namespace,
         print(f"quadswarm airframe: {exc}", file=sys.stderr)
         return 2
     try:
-        return run(cfg)
+        return run(cfg, getattr(a, "backend", "mavlink"), getattr(a, "json_port", None))
     except OSError as exc:
         print(f"quadswarm airframe: {exc}", file=sys.stderr)
         return 2
