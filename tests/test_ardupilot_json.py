@@ -371,3 +371,77 @@ def test_a_non_finite_state_is_counted_never_sent():
     af.body.X[0, 3] = math.nan  # as if the state had diverged
     assert af.record() is None and af.counters["tx_nonfinite"] == 1
     assert af.on_datagram(b"junk", ("127.0.0.1", 1)) is None and af.counters["rx_size"] == 1
+
+
+# -- acceptance: the parameter file's motor geometry, and a hover held ---------------------
+PARM = REPO / "docker" / "ardupilot" / "quadswarm-plus.parm"
+#: ArduCopter QUAD PLUS (AP_MotorsMatrix.cpp, FRAME_TYPE 0): motor -> (angle deg from the
+#: nose, clockwise seen from above; yaw factor: +1 CCW propeller, -1 CW)
+ARDUCOPTER_PLUS = {1: (90, +1), 2: (-90, +1), 3: (0, -1), 4: (180, -1)}
+
+
+def _parm() -> dict[str, float]:
+    out = {}
+    for line in PARM.read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, value = line.split()
+            out[name] = float(value)
+    return out
+
+
+def test_the_parameter_file_gives_each_motor_the_torque_arducopter_expects():
+    """For every ArduCopter motor: the SERVO channel the parameter file gives it, the rotor
+    of ours that channel drives (the backend's map), and that rotor's torque in our (3)
+    (sitl.model.dynamics.thrust_and_torque, with the backend's yaw sign), in FRD: the sign
+    ArduCopter's mixer expects from a motor at that angle with that propeller direction."""
+    from sitl.model.dynamics import thrust_and_torque
+    from sitl.vehicle.ardupilot_backend import YAW_SIGN
+
+    p = _parm()
+    assert (p["FRAME_CLASS"], p["FRAME_TYPE"]) == (1, 0)  # Quad, Plus
+    L, E = 0.2, 0.01
+    for motor, (angle, yaw_factor) in ARDUCOPTER_PLUS.items():
+        channels = [n for n in range(1, 17) if p.get(f"SERVO{n}_FUNCTION") == 32 + motor]
+        assert len(channels) == 1, (motor, channels)  # Motor1..4 = functions 33..36
+        rotor = ROTOR_CHANNELS.index(channels[0] - 1)
+        f = np.zeros(4)
+        f[rotor] = 1.0
+        _, tau_flu = thrust_and_torque(f, L, YAW_SIGN * E)
+        roll, pitch, yaw = tau_flu[0], -tau_flu[1], -tau_flu[2]  # FLU -> FRD
+        # a motor at angle a (from the nose, clockwise) lifts its side: roll ~ -sin a,
+        # pitch ~ cos a; a CCW propeller's drag turns the body clockwise: yaw ~ +factor
+        a = math.radians(angle)
+        for got, want in ((roll, -math.sin(a) * L), (pitch, math.cos(a) * L),
+                          (yaw, yaw_factor * E)):
+            assert got == pytest.approx(want, abs=1e-12), (motor, rotor + 1, tau_flu)
+    # the hover throttle the file states is ours: m g / (4 f_max) of the landed airframe
+    from ground.ops.vehicle import airframe_config_from_scenario
+    from ground.scenario.loader import load_scenario
+
+    cfg = airframe_config_from_scenario(load_scenario("landed", check=False), 0)
+    hover = cfg.mass_kg * cfg.g_m_s2 / (4 * cfg.rotor_thrust_max_n)
+    assert p["MOT_THST_HOVER"] == pytest.approx(hover, abs=0.005)
+    assert (p["MOT_PWM_MIN"], p["MOT_PWM_MAX"]) == (aj.PWM_MIN_US, aj.PWM_MAX_US)
+
+
+@pytest.mark.system
+def test_an_altitude_loop_climbs_to_2_m_and_holds_within_10_cm_for_10_s(ap):
+    """The peer closes a P-D altitude loop on the records (as ArduCopter's would on its
+    estimate) with equal motors: the airframe climbs and holds 2 m for 10 s of sim time."""
+    target, k, r = 2.0, 0, None
+    pos = vel = np.zeros(3)
+    heights = []
+    for k in range(int(18.0 * RATE)):
+        h, vz = -pos[2], -vel[2]
+        a = 2.0 * (target - h) - 2.5 * vz  # m/s^2 wanted upwards
+        u = min(1.0, max(0.0, (G + a) / 32.0))  # 4 x 4 N on 0.5 kg: 32 m/s^2 at u = 1
+        pwm = int(round(1000 + 1000 * u))
+        r = ap.frame(k, (pwm,) * 4)
+        pos, vel = np.array(r["position"]), np.array(r["velocity"])
+        if r["timestamp"] > 8.0:
+            heights.append(-pos[2])
+    assert r["timestamp"] == pytest.approx(18.0, abs=1e-9)
+    err = np.abs(np.array(heights) - target)
+    assert len(heights) >= 10 * RATE and err.max() < 0.1, err.max()
+    assert abs(r["position"][0]) < 1e-9 and abs(r["position"][1]) < 1e-9  # straight up
