@@ -133,11 +133,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--personality", choices=PERSONALITIES, default="px4",
                    help="px4: a PX4 vehicle with its onboard autopilot (default); generic: "
                    "rotor thrusts only, MAV_AUTOPILOT_GENERIC")
-    p.add_argument("--backend", choices=["mavlink", "ardupilot"], default="mavlink",
+    p.add_argument("--backend", choices=["mavlink", "ardupilot", "px4"], default="mavlink",
                    help="mavlink: the PX4-style MAVLink vehicle (default); ardupilot: the "
-                   "physics behind ArduPilot SITL's JSON interface (docs/ardupilot.md)")
+                   "physics behind ArduPilot SITL's JSON interface (docs/ardupilot.md); px4: "
+                   "PX4 SITL's external simulator on TCP 4560+I (docs/px4-sitl.md)")
     p.add_argument("--json-port", type=int, default=None,
                    help="--backend ardupilot: UDP port (default 9002+10*I; 0: any free port)")
+    p.add_argument("--sim-port", type=int, default=None,
+                   help="--backend px4: TCP port (default 4560+I; 0: any free port)")
     p.add_argument("--quiet", action="store_true", help="log errors only")
     p.add_argument("--log-file", default=None, help="also log to this file")
 
@@ -243,13 +246,19 @@ def setup_logging(quiet: bool, log_file: str | None) -> None:
             lg.addHandler(hd)
 
 
-def run(cfg: AirframeConfig, backend: str = "mavlink", json_port: int | None = None) -> int:
+def run(cfg: AirframeConfig, backend: str = "mavlink", json_port: int | None = None,
+        sim_port: int | None = None) -> int:
     """Open the sockets, print the ready line, run until SIGINT/SIGTERM (``backend``
-    "ardupilot": ``sitl.vehicle.ardupilot_backend`` on ``json_port``)."""
+    "ardupilot": ``sitl.vehicle.ardupilot_backend`` on ``json_port``; "px4":
+    ``sitl.vehicle.px4_backend`` on ``sim_port``)."""
     if backend == "ardupilot":
         from sitl.vehicle.ardupilot_backend import run_ardupilot
 
         return run_ardupilot(cfg, json_port)
+    if backend == "px4":
+        from sitl.vehicle.px4_backend import run_px4
+
+        return run_px4(cfg, sim_port)
     af = Airframe(cfg)
     af.open()
     af.sched = set_scheduling(cfg.sched, cfg.lockstep)
@@ -285,7 +294,8 @@ def run_from_args(a: argparse.Namespace,
         print(f"quadswarm airframe: {exc}", file=sys.stderr)
         return 2
     try:
-        return run(cfg, getattr(a, "backend", "mavlink"), getattr(a, "json_port", None))
+        return run(cfg, getattr(a, "backend", "mavlink"), getattr(a, "json_port", None),
+                   getattr(a, "sim_port", None))
     except OSError as exc:
         print(f"quadswarm airframe: {exc}", file=sys.stderr)
         return 2
