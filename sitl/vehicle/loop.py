@@ -127,13 +127,16 @@ class EventLoop:
         """Wait up to ``timeout_s`` for datagrams and handle what came (then spin)."""
         ms = max(0, int(math.ceil(timeout_s * 1000.0)))
         got = False
-        for fd, _ in self.poller.poll(ms):
+        events = self.poller.poll(ms)
+        v = self.v
+        if events and v.started and not v.lockstep:
+            v.step_realtime(time.monotonic())  # the sub-steps before this input came
+        for fd, _ in events:
             link = self.by_fd[fd]
             for _ in range(64):
                 if not self.read(link):
                     break
                 got = True
-        v = self.v
         if got and v.spin_s > 0.0 and v.lockstep:
             # polling for the next command skips the wake-up of a blocking wait, for us and
             # for the ground's send (tens of us each on a VM); yielding between polls hands
@@ -160,7 +163,7 @@ class EventLoop:
                 deadline = self._timers_guarded(now)
             nxt = deadline
             if v.started and not v.lockstep:
-                nxt = min(nxt, v.rt_next)
+                nxt = min(nxt, v.next_tick_wall())
             wait = nxt - time.monotonic()
             if v.lockstep:
                 # nothing to pace: wake on the next command at once (a blind sleep before a

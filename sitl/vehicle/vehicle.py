@@ -278,6 +278,14 @@ class Airframe:
         if now - self.rt_next > 0.1:  # fell far behind (machine stalled): resync
             self.rt_next = now + dt
 
+    def next_tick_wall(self) -> float:
+        """Real time: the monotonic time of the next control tick (the physics step that
+        ends the period and sends its telemetry). Between ticks nothing is observable, so
+        the loop sleeps until then or until a datagram comes; the sub-steps due by then are
+        taken in one go (:meth:`step_realtime`, also called before a datagram is handled,
+        so a command applies from the sub-step it arrived in, as before)."""
+        return self.rt_next + (self.nsub - 1 - self.sub_step) * self.body.dt
+
     # -- input ----------------------------------------------------------------------------
     def on_datagram(self, link: MavlinkLink, data: bytes, addr: tuple[str, int]) -> None:
         """One datagram. With signing a sender whose frame passed the signature check
