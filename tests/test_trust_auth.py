@@ -147,6 +147,8 @@ def test_a_ground_process_cannot_publish_another_process_aircraft(tmp_path: Path
     bus_a = SwarmBus(ZenohOptions(listen=[ep], config_file=str(conf_a)), "t", [1])
     bus_b = SwarmBus(ZenohOptions(connect=[ep], config_file=str(conf_b)), "t", [2])
     try:
+        bus_a.declare_alive()  # as each ground process does once it is ready to fly
+        bus_b.declare_alive()
         t_end = time.monotonic() + 5.0
         while bus_a.members() != {1, 2} and time.monotonic() < t_end:
             time.sleep(0.05)

@@ -120,10 +120,20 @@ class SwarmBus:
         # by this session is there the moment put() returns.
         self._sub = self.session.declare_subscriber(all_states(swarm),
                                                     zenoh.handlers.FifoChannel(1 << 16))
-        self._tokens = [self.session.liveliness().declare_token(alive_key(swarm, i))
-                        for i in self.local_ids]
+        self._tokens: list = []  # declared when this process is ready to fly (declare_alive)
         self._live_sub = self.session.liveliness().declare_subscriber(
             all_alive(swarm), self._on_liveliness, history=True)
+
+    def declare_alive(self) -> None:
+        """This process's agents are ready to fly (their airframes answered, parameters
+        read, controllers built): their liveliness tokens. Declared then, not when the
+        session opens, so that a process that sees every member alive knows the others are
+        ready too: in real time they arm within Zenoh's propagation of each other, not
+        whenever the slowest finished reading its parameters (0.1-0.4 s apart in CI, which
+        put neighbours out of step from the first second)."""
+        if not self._tokens:
+            self._tokens = [self.session.liveliness().declare_token(alive_key(self.swarm, i))
+                            for i in self.local_ids]
 
     # -- Zenoh threads ------------------------------------------------------------------
 

@@ -10,7 +10,8 @@ Start-up, for every agent of this process, within one deadline
    controller is built from the airframe's physical parameters;
 3. the telemetry streams the agent does not use are turned off on its link
    (MAV_CMD_SET_MESSAGE_INTERVAL -1; they stay on for other links, e.g. a GCS);
-4. members: every aircraft of the swarm has an agent alive on Zenoh;
+4. members: this process declares its agents alive (ready to fly), then waits until every
+   aircraft of the swarm has an agent alive on Zenoh;
 5. arm: MAV_CMD_COMPONENT_ARM_DISARM (again each 0.5 s) until accepted.
 
 The attitude link (docs/attitude-link.md) replaces step 5 by the way a companion computer
@@ -162,6 +163,7 @@ class StartUp:
     def members(self) -> None:
         want = set(self.all_ids)
         local = {a.aircraft_id for a in self.agents}
+        self.bus.declare_alive()
         while not want <= (self.bus.members() | local):
             self.check("swarm members missing on Zenoh: " + ", ".join(
                 str(i) for i in sorted(want - self.bus.members())))
