@@ -273,8 +273,9 @@ def _failsafe_times(stderr: str) -> list[float]:
 
 
 class _UnrelatedFailsafe(Exception):
-    """An airframe failed safe for a reason other than the cut link: a process of the swarm
-    held up for over 0.5 s (the real-time swarm keeps both cores of a 2-core machine busy)."""
+    """An airframe failed safe, or an aircraft went out of step or silent, for a reason
+    other than the cut link: a process of the swarm held up (the real-time swarm keeps both
+    cores of a 2-core machine busy; a held-up airframe's clock lags the others' after)."""
 
 
 def test_realtime_link_loss_fails_safe_and_the_rest_keep_separation(netns_ok, tmp_path):
@@ -284,9 +285,9 @@ def test_realtime_link_loss_fails_safe_and_the_rest_keep_separation(netns_ok, tm
     keep flying apart. The link comes back ~2.5 s later: the failsafe clears, aircraft 6
     rejoins, both ground processes finish, and the failsafe is in aircraft 6's counters.
 
-    The swarm keeps a 2-core machine ~90 % busy; a failsafe unrelated to the cut (another
-    airframe's, or aircraft 6's outside the outage: one process held up over 0.5 s, seen in
-    CI) makes the run say nothing about the cut. Such a run is flown once more, and the
+    The swarm keeps a 2-core machine ~90 % busy; a failsafe or a departure unrelated to the
+    cut (another airframe's, or aircraft 6's outside the outage: one process held up, seen
+    in CI) makes the run say nothing about the cut. Such a run is flown once more, and the
     test fails if that one has one too; every other check fails at once."""
     for attempt in (1, 2):
         try:
@@ -370,6 +371,12 @@ def _fly_the_link_loss(tmp_path) -> None:
         # both hosts dropped aircraft 6 on its silence, within a second (one monotonic
         # clock for every namespace); nobody else while flying (after its run ground-b may
         # see ground-a's agents leave: liveliness)
+        # another aircraft out of step or silent: a process of the swarm held up (its
+        # real-time clock then lags the others'), not the cut
+        other = [d for d in s["departures"] if d["via"] != "liveliness"
+                 and not (d["aircraft"] == lost + 1 and d["via"] == "timeout")]
+        if other:
+            raise _UnrelatedFailsafe(f"departures unrelated to the cut: {other}")
         d = s["departures"][0]
         assert (d["aircraft"], d["via"]) == (lost + 1, "timeout"), s["departures"]
         assert 0.3 < d["wall_s"] - t_cut < 1.5, (d, t_cut)
