@@ -33,10 +33,10 @@ from __future__ import annotations
 import json
 import logging
 import math
-import signal
 import socket
 
 from protocol import ardupilot_json as aj
+from sitl.vehicle.backend_run import serve_until_signal
 from sitl.vehicle.config import AirframeConfig
 from sitl.vehicle.physics import GROUND_CONTACT, NONFINITE, Body
 
@@ -51,10 +51,6 @@ RECV_BYTES = 65536
 COUNTERS = ("rx_ok", "rx_size", "rx_magic", "rx_rate", "rx_dup", "rx_lost", "resets",
             "rate_changes", "peer_changes", "crashes", "tx_nonfinite", "tx_error")
 LOGGED = 10  # the first few of each refusal are logged, all are counted
-
-
-class Shutdown(Exception):
-    pass
 
 
 class ArduPilotAirframe:
@@ -212,28 +208,8 @@ def run_ardupilot(cfg: AirframeConfig, port: int | None = None) -> int:
     except OSError:
         sock.close()
         raise
-    bound = sock.getsockname()[1]
-
-    def stop(signum, frame):
-        raise Shutdown()
-
-    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    line = f"quadswarm-airframe ready backend=ardupilot instance={cfg.instance} port={bound}"
-    try:
-        print(line, flush=True)
-        log.info("%s (%s, physics %g Hz)", line, cfg.label or "-", cfg.physics_rate_hz)
-        serve(af, sock)
-    except Shutdown:
-        pass
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        sock.close()
-        summary = af.summary()
-        print(f"quadswarm-airframe stopped backend=ardupilot t={af.t_s:.6f} counters={summary}",
-              flush=True)
-        log.info("ardupilot airframe stopped at t=%.3f s, counters %s", af.t_s, summary)
-    return 0
+    return serve_until_signal("ardupilot", cfg, af, sock, serve,
+                              f"physics {cfg.physics_rate_hz:g} Hz")
 
 
 __all__ = ["ArduPilotAirframe", "COUNTERS", "RATE_MAX_HZ", "RATE_MIN_HZ", "ROTOR_CHANNELS",

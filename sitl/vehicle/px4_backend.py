@@ -34,7 +34,6 @@ import json
 import logging
 import math
 import select
-import signal
 import socket
 import time
 
@@ -42,6 +41,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav2
 
 from protocol import px4_sim as ps
+from sitl.vehicle.backend_run import serve_until_signal
 from sitl.vehicle.config import AirframeConfig
 from sitl.vehicle.physics import GROUND_CONTACT, NONFINITE, Body
 
@@ -59,10 +59,6 @@ COUNTERS = ("connections", "disconnects", "resets", "peers_refused", "rx_msgs",
             "rx_other", "steps", "tx_sensor", "tx_gps", "tx_state", "tx_heartbeat",
             "tx_error", "crashes", "lockstep_starts", "late_ticks")
 LOGGED = 10
-
-
-class Shutdown(Exception):
-    pass
 
 
 class Px4Airframe:
@@ -335,29 +331,8 @@ def run_px4(cfg: AirframeConfig, port: int | None = None) -> int:
     except OSError:
         server.close()
         raise
-    bound = server.getsockname()[1]
-
-    def stop(signum, frame):
-        raise Shutdown()
-
-    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    line = f"quadswarm-airframe ready backend=px4 instance={cfg.instance} port={bound}"
-    try:
-        print(line, flush=True)
-        log.info("%s (%s, physics %g Hz, %d sub-steps per 4 ms)", line, cfg.label or "-",
-                 cfg.physics_rate_hz, af.nsub)
-        serve(af, server)
-    except Shutdown:
-        pass
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        server.close()
-        summary = af.summary()
-        print(f"quadswarm-airframe stopped backend=px4 t={af.t_s:.6f} counters={summary}",
-              flush=True)
-        log.info("px4 airframe stopped at t=%.3f s, counters %s", af.t_s, summary)
-    return 0
+    return serve_until_signal("px4", cfg, af, server, serve,
+                              f"physics {cfg.physics_rate_hz:g} Hz, {af.nsub} sub-steps per 4 ms")
 
 
 __all__ = ["COUNTERS", "GPS_EVERY", "Px4Airframe", "STATE_EVERY_DEFAULT", "run_px4", "serve"]
