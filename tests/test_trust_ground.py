@@ -19,6 +19,7 @@ import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -26,6 +27,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from ground.service.bus import FIFO_CAPACITY, SwarmBus, ZenohOptions
 from ground.service.lockstep import STEP_WINDOW
 from protocol import mavlink as pm
 from protocol.link import MavlinkLink, udp_socket
@@ -144,15 +146,20 @@ def swarms(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def clean_log(tmp_path_factory) -> bytes:
-    """The log of an unattacked lockstep run of the same length."""
+def clean_run(tmp_path_factory) -> tuple[bytes, dict]:
+    """The log and summary of an unattacked lockstep run of the same length."""
     tmp = tmp_path_factory.mktemp("clean")
     s = Swarm(tmp)
     try:
         assert s.wait_ground() == 0, (tmp / "ground.log").read_text()
-        return (s.out / "log.csv").read_bytes()
+        return (s.out / "log.csv").read_bytes(), s.summary()
     finally:
         s.stop()
+
+
+@pytest.fixture(scope="module")
+def clean_log(clean_run) -> bytes:
+    return clean_run[0]
 
 
 def _send_as(src_port: int, dst_port: int, payload: bytes) -> bool:
@@ -168,14 +175,55 @@ def _send_as(src_port: int, dst_port: int, payload: bytes) -> bool:
     return True
 
 
-def _peak_rss_kb(pid: int) -> int:
+@pytest.mark.system
+def test_a_full_zenoh_queue_never_blocks_the_ground_that_drains_it(tmp_path):
+    """The ground's Zenoh FIFO is bounded; a flood fills it and waits (back-pressure).
+    Publishing our own sample then must not block: Zenoh would deliver it into the full
+    FIFO inside put(), in the very thread that drains it (a freeze). Every sample is then
+    taken, ours first."""
+    ep = f"tcp/127.0.0.1:{_free_tcp()}"
+    bus = SwarmBus(ZenohOptions(listen=[ep]), "t", [1])
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([ep]))
+    z = zenoh.open(conf)
+    n_flood = 4 * FIFO_CAPACITY  # more than the FIFO and every buffer on the way
+    state = np.zeros(13)
+    state[6] = 1.0
     try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
+        deadline = time.monotonic() + 10
+        while not list(z.info.peers_zid()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # the subscriber's declaration reaches the flooding session
+        pub = z.declare_publisher(state_key("t", 2),
+                                  congestion_control=zenoh.CongestionControl.BLOCK)
+        flood = threading.Thread(target=lambda: [
+            pub.put(encode_state(2, k, 0.0, 1, 0, state)) for k in range(n_flood)],
+            daemon=True)
+        flood.start()
+        time.sleep(1.5)  # the FIFO is full by now; the flood waits on it
+        assert flood.is_alive(), "the flood was not held back: the FIFO is not bounded"
+        done = threading.Event()
+        threading.Thread(target=lambda: (bus.publish(encode_state(1, 7, 0.0, 1, 0, state),
+                                                     1), done.set()), daemon=True).start()
+        assert done.wait(2.0), "publishing our own sample blocked on the full FIFO"
+        got = bus.drain_fields(256)
+        assert (got[0][0], got[0][1]) == (1, 7)  # ours, first
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            more = bus.drain_fields(256)
+            got += more
+            if not more and not flood.is_alive():
+                break
+            if not more:
+                time.sleep(0.01)
+        flood.join(5)
+        seqs = [f[1] for f in got if f[0] == 2]
+        assert seqs == list(range(n_flood))  # every one, in order: none lost
+    finally:
+        z.close()
+        bus.close()
 
 
 @pytest.mark.system
@@ -235,28 +283,39 @@ FLOOD = 30_000  # future-step samples (the issue's 150k: the report's measuremen
 
 
 @pytest.mark.system
-def test_a_zenoh_flood_of_future_steps_is_bounded_and_changes_nothing(swarms, clean_log):
+def test_a_zenoh_flood_of_future_steps_is_bounded_and_changes_nothing(swarms, clean_run):
     """Finding 4 (and 2's freeze): many valid samples of far-future steps from an outside
-    session; the ground's memory stays bounded, the run is the clean one bit for bit."""
+    session; the ground's memory stays bounded, the run is the clean one bit for bit.
+
+    Memory is the ground's own peak while flying (``peak_rss_flight_kb``) against the
+    clean run's: the end of a run (figures) adds ~50 MB, and sampling the process from
+    outside raced with it on a slow machine."""
+    clean_log, clean_summary = clean_run
     s = swarms("flood")
     state = np.zeros(13)
     state[6] = 1.0
     with s.session() as z:
         step = s.wait_flying(z)
-        rss0 = _peak_rss_kb(s.ground.pid)
-        pubs = {a: z.declare_publisher(state_key("default", a)) for a in range(1, 7)}
+        # BLOCK: the flood waits on the ground's back-pressure instead of being dropped in
+        # the sender's own queue, so all of it reaches the ground.
+        pubs = {a: z.declare_publisher(state_key("default", a),
+                                       congestion_control=zenoh.CongestionControl.BLOCK)
+                for a in range(1, 7)}
         for k in range(FLOOD):
             a = 1 + k % 6
             pubs[a].put(encode_state(a, step + STEP_WINDOW + 10 + k, 99.0, 1, 1, state))
         time.sleep(0.5)
-        rss1 = _peak_rss_kb(s.ground.pid)
     assert s.wait_ground() == 0, (s.tmp / "ground.log").read_text()
     assert (s.out / "log.csv").read_bytes() == clean_log
-    rej = s.summary()["rejected"]
+    summ = s.summary()
+    rej = summ["rejected"]
     print(f"{rej['zenoh_out_of_window']} of {FLOOD} flood samples dropped as out of window")
     assert rej["zenoh_out_of_window"] >= FLOOD // 2  # Zenoh may drop some; none is kept
-    print(f"ground peak RSS {rss0} kB before, {rss1} kB after {FLOOD} samples")
-    assert rss1 - rss0 < 50_000
+    rss0, rss1 = clean_summary["peak_rss_flight_kb"], summ["peak_rss_flight_kb"]
+    print(f"ground peak RSS in flight {rss0} kB clean, {rss1} kB with {FLOOD} samples")
+    assert rss0 > 0
+    # the bounded FIFO holds ~10 MB at most; the whole flood queued would be ~35 MB more
+    assert rss1 - rss0 < 25_000
 
 
 @pytest.mark.system

@@ -15,6 +15,13 @@ other aircraft's samples through one subscriber per process, and tracks membersh
 liveliness tokens on ``.../alive``. Received samples wait in Zenoh's FIFO until the service
 thread drains them (:meth:`SwarmBus.drain`); membership changes arrive by callback and wake
 the service through a self-pipe it selects on. Malformed payloads are dropped and counted.
+
+The FIFO is bounded (:data:`FIFO_CAPACITY` samples, about 1.2 kB each in Zenoh): when a
+flood fills it, Zenoh's receiving side waits for the service to drain (back-pressure on
+the sender's link), so memory stays bounded and no sample that arrived is lost. This
+session's own samples do not go through it (``Locality.REMOTE``): Zenoh would deliver
+them synchronously inside ``put()``, and a full FIFO would then block the one thread that
+drains it. They are handed back by :meth:`SwarmBus.drain` like any other sample instead.
 """
 
 from __future__ import annotations
@@ -41,6 +48,8 @@ from protocol.zenoh_schema import (
 log = logging.getLogger("quadswarm.zenoh")
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+#: Zenoh samples from other sessions waiting for the service thread at most (~10 MB)
+FIFO_CAPACITY = 1 << 13
 
 
 @dataclass
@@ -116,10 +125,12 @@ class SwarmBus:
                       for i in self.local_ids}
         self._status_pub = self.session.declare_publisher(status_key(swarm))
         # Samples queue in Zenoh's own (Rust) FIFO and the service thread takes them with
-        # try_recv: no Python callback thread competing for the GIL, and a sample published
-        # by this session is there the moment put() returns.
-        self._sub = self.session.declare_subscriber(all_states(swarm),
-                                                    zenoh.handlers.FifoChannel(1 << 16))
+        # try_recv: no Python callback thread competing for the GIL. Our own samples are
+        # kept here (module docstring), so one published is there the moment put() returns.
+        self._own: list[bytes] = []
+        self._sub = self.session.declare_subscriber(
+            all_states(swarm), zenoh.handlers.FifoChannel(FIFO_CAPACITY),
+            allowed_origin=zenoh.Locality.REMOTE)
         self._tokens: list = []  # declared when this process is ready to fly (declare_alive)
         self._live_sub = self.session.liveliness().declare_subscriber(
             all_alive(swarm), self._on_liveliness, history=True)
@@ -191,6 +202,14 @@ class SwarmBus:
         ``limit`` bounds the list: a flood waits in Zenoh's queue instead of being decoded
         into Python objects all at once."""
         out = []
+        if self._own:
+            # Ours first (they were published before anything still in the FIFO was taken);
+            # at most ``limit`` of them, the rest the next call.
+            n = len(self._own) if limit is None else min(limit, len(self._own))
+            for payload in self._own[:n]:
+                out.append(decode_fields(payload))
+            del self._own[:n]
+            self.samples_rx += n
         recv = self._sub.try_recv
         ids = self._key_ids
         while limit is None or len(out) < limit:
@@ -231,9 +250,11 @@ class SwarmBus:
     def publish(self, sample: StateSample | bytes, aircraft_id: int | None = None) -> None:
         """Publish a state sample (or its encoded payload, naming ``aircraft_id``)."""
         if isinstance(sample, bytes):
-            self._pubs[aircraft_id].put(sample)
+            payload = sample
         else:
-            self._pubs[sample.aircraft_id].put(sample.encode())
+            payload, aircraft_id = sample.encode(), sample.aircraft_id
+        self._pubs[aircraft_id].put(payload)
+        self._own.append(payload)
         self.samples_tx += 1
 
     def publish_status(self, text: str) -> None:
@@ -244,6 +265,14 @@ class SwarmBus:
         self._live_sub.undeclare()
         for t in self._tokens:
             t.undeclare()
-        self.session.close()
+        # A flood may hold Zenoh's receiving side on a full FIFO: dropping the FIFO's
+        # receiving end lets it go (the rest of the flood is discarded), or the session
+        # could not close.
+        self._sub.undeclare()
+        self._sub = None
+        try:
+            self.session.close()
+        except zenoh.ZError as e:
+            log.warning("Zenoh session did not close cleanly: %s", e)
         os.close(self._r)
         os.close(self._w)

@@ -52,6 +52,7 @@ import json
 import logging
 import math
 import os
+import resource
 import select
 import signal
 import time
@@ -138,6 +139,7 @@ class GroundService:
         self.stop_reason: str | None = None
         self.stalled: str | None = None  # the watchdog's message when the lockstep stalled
         self.loop_wall = math.nan
+        self.peak_rss_flight_kb = 0  # this process's peak resident memory when the loop ended
         self.holdups: list[dict] = []  # real time: loop iterations that took too long
         self.progress = Progress(self.duration, f"ground {scenario.name}", progress)
         self._last_hb = 0.0
@@ -171,6 +173,8 @@ class GroundService:
                 self.stalled = str(exc)
                 self.stop_reason = self.stop_reason or f"stalled: {exc}"
             self.loop_wall = time.perf_counter() - t_loop
+            # before the outputs (matplotlib's figures add ~50 MB): what flying cost
+            self.peak_rss_flight_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
             finish_links(self.agents, self.poll)
         except BaseException:
             self.records.abort_log()  # what was flown stays in log.csv.partial
@@ -343,6 +347,7 @@ class GroundService:
         seen = self.records.stats.seen
         process = {"ground_cpu_s": time.process_time(),
                    "loop_wall_s": self.loop_wall,
+                   "peak_rss_flight_kb": self.peak_rss_flight_kb,
                    "zenoh_samples_sent": self.bus.samples_tx,
                    "zenoh_samples_received": self.bus.samples_rx,
                    "zenoh_samples_bad": self.bus.samples_bad,
