@@ -43,6 +43,9 @@ from sitl.vehicle.streams import GCS_STEP_STREAMS, STEP_STREAMS, Streams
 
 log = logging.getLogger("quadswarm.airframe")
 
+#: real time: the longest hold-up caught up with (beyond it, the process was stopped)
+RT_CATCHUP_MAX_S = 1.0
+
 _HIL_ID = M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 _HIL = M.MAVLink_hil_actuator_controls_message
 assert _HIL.ordered_fieldnames == ["time_usec", "flags", "controls", "mode"]
@@ -260,8 +263,21 @@ class Airframe:
         self.last_emit_wall = time.monotonic()
 
     def step_realtime(self, now: float) -> None:
-        """The physics steps the wall clock has reached (at most 10 control periods)."""
+        """The physics steps the wall clock has reached, at most 10 control periods per call
+        (the loop comes back at once while behind, so datagrams are still handled).
+
+        A process held up by the machine catches up with the command it holds, keeping its
+        simulation clock on the wall clock's and so in step with the rest of the swarm
+        (stopping the catch-up after 0.1 s left it behind for the rest of the run, out of
+        step with its neighbours). Only beyond :data:`RT_CATCHUP_MAX_S` (the process was
+        stopped, not held up) does the clock resume from now, said on stderr."""
         dt = self.body.dt
+        behind = now - self.rt_next
+        if behind > RT_CATCHUP_MAX_S:
+            log.warning("%.2f s behind real time at t=%.3f s: clock resumed from now (the "
+                        "simulation is that much behind the wall clock from here)", behind,
+                        self.t_us / 1e6)
+            self.rt_next = now
         n = 0
         while now >= self.rt_next and n < 10 * self.nsub:
             if self.sub_step == 0:
@@ -275,8 +291,6 @@ class Airframe:
                 self.k += 1
                 self.t_us = self.k * self.period_us
                 self.streams.emit_step(self)
-        if now - self.rt_next > 0.1:  # fell far behind (machine stalled): resync
-            self.rt_next = now + dt
 
     def next_tick_wall(self) -> float:
         """Real time: the monotonic time of the next control tick (the physics step that
