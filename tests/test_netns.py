@@ -18,8 +18,10 @@ import json
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -278,7 +280,28 @@ class _UnrelatedFailsafe(Exception):
     cores of a 2-core machine busy; a held-up airframe's clock lags the others' after)."""
 
 
-def test_realtime_link_loss_fails_safe_and_the_rest_keep_separation(netns_ok, tmp_path):
+@pytest.fixture
+def memory_dir(tmp_path):
+    """A directory in memory (tmpfs /dev/shm) for a real-time flight's logs and outputs,
+    moved into ``tmp_path`` afterwards (to be read when it failed). On the CI VM's disk a
+    write or a page fault waited 0.2-0.9 s now and then after the suite's earlier tests
+    had written to it, which held single processes of the swarm up (the test failed in
+    sequence 2 of 2, passed with its files in memory); what is tested is the swarm,
+    not that disk. Falls back to ``tmp_path`` where there is no tmpfs."""
+    shm = Path("/dev/shm")
+    if not (shm.is_dir() and os.access(shm, os.W_OK)):
+        yield tmp_path
+        return
+    d = Path(tempfile.mkdtemp(prefix="quadswarm-rt-", dir=shm))
+    try:
+        yield d
+    finally:
+        for child in d.iterdir():
+            shutil.move(str(child), str(tmp_path / child.name))
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def test_realtime_link_loss_fails_safe_and_the_rest_keep_separation(netns_ok, memory_dir):
     """Real time across the namespaces; once the swarm flies, airframe-5 (aircraft 6, agent
     in ground-b) loses its link (the bridge port goes down): it fails safe (hover thrust),
     both ground processes report aircraft 6's departure (neighbour timeout), the other five
@@ -291,7 +314,7 @@ def test_realtime_link_loss_fails_safe_and_the_rest_keep_separation(netns_ok, tm
     test fails if that one has one too; every other check fails at once."""
     for attempt in (1, 2):
         try:
-            _fly_the_link_loss(tmp_path / f"attempt-{attempt}")
+            _fly_the_link_loss(memory_dir / f"attempt-{attempt}")
             return
         except _UnrelatedFailsafe as exc:
             if attempt == 2:

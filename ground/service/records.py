@@ -4,7 +4,9 @@ Statistics (:class:`ground.sim.metrics.RunStats`) are pushed every step and fold
 few hundred; log rows are buffered per step until every aircraft's command of that step is
 in (a process that runs only some of the swarm's agents writes no log), then made and
 streamed to ``log.csv.partial`` about once a second (:meth:`Records.stream`, called off
-the lockstep's critical path), so a ground that dies keeps what was flown. A finished run
+the lockstep's critical path), so a ground that dies keeps what was flown. The file is
+written by a thread of its own (:class:`BackgroundLog`): a write that waits on the disk
+(a journal commit took 0.2-0.9 s on this VM's disk) never holds the control loop up. A finished run
 renames it to ``log.csv`` and writes ``summary.json`` last; a run that did not finish
 (interrupted, stalled) keeps ``log.csv.partial`` and writes ``summary.incomplete.json``,
 never a summary that looks finished. The summary is built as every other mode's
@@ -15,6 +17,8 @@ rows, plus the distributed run's own keys.
 from __future__ import annotations
 
 import math
+import queue
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +31,50 @@ from ground.sim.model import Diagnostics, SimResult, SwarmModel
 
 SUMMARY = "summary.json"
 INCOMPLETE_SUMMARY = "summary.incomplete.json"
+
+
+class BackgroundLog:
+    """A :class:`LogWriter` fed from the control loop and written by its own thread, in
+    order. A write error is raised by the next call (and by :meth:`close`), never lost."""
+
+    def __init__(self, path: Path, columns: list[str]) -> None:
+        self._writer = LogWriter(path, columns)
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="log-writer", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while (rows := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._writer.write_rows(rows)
+                except BaseException as exc:  # kept for the control loop to raise
+                    self._error = exc
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            raise self._error
+
+    def write_rows(self, rows: np.ndarray) -> None:
+        self._raise()
+        self._queue.put(rows)
+
+    def _drain(self) -> None:
+        if self._thread.is_alive():
+            self._queue.put(None)
+            self._thread.join()
+
+    def close(self) -> None:
+        """Every row written, then the log renamed into place (:meth:`LogWriter.close`)."""
+        self._drain()
+        self._raise()
+        self._writer.close()
+
+    def abort(self) -> None:
+        """Every row written that can be, the log left ``.partial``."""
+        self._drain()
+        self._writer.abort()
 
 
 class Records:
@@ -43,7 +91,7 @@ class Records:
         self.pending_rows: dict[int, dict[int, tuple]] = {}
         self.complete_rows: list[tuple[float, dict]] = []
         self.latency_us: list[float] = []
-        self.writer: LogWriter | None = None
+        self.writer: BackgroundLog | None = None
         self._streamed = 0  # rows already written to the log
 
     def open_log(self, out_dir: Path) -> None:
@@ -53,7 +101,7 @@ class Records:
         for name in (SUMMARY, INCOMPLETE_SUMMARY, "log.csv"):
             (out_dir / name).unlink(missing_ok=True)
         if self.logging:
-            self.writer = LogWriter(out_dir / "log.csv", self.columns())
+            self.writer = BackgroundLog(out_dir / "log.csv", self.columns())
 
     def stream(self) -> None:
         """Make the complete log rows and append them to the log file."""

@@ -48,6 +48,7 @@ records (:mod:`ground.service.records`) — around one event loop.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -77,6 +78,26 @@ log = logging.getLogger("quadswarm.ground")
 HEARTBEAT_S = 1.0
 STATUS_S = 1.0
 HOLDUP_S = 0.2  # a real-time loop iteration longer than this is logged (_held_up)
+
+
+class _GcClock:
+    """Seconds the cyclic garbage collector ran (gc.callbacks): a hold-up's share of it."""
+
+    def __init__(self) -> None:
+        self.total_s = 0.0
+        self.longest_s = 0.0
+        self.collections = 0
+        self._t0 = 0.0
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            d = time.perf_counter() - self._t0
+            self.total_s += d
+            self.collections += 1
+            if d > self.longest_s:
+                self.longest_s = d
 DRAIN_CHUNK = 256  # Zenoh samples taken into Python per drain (a bounded list)
 _yield = getattr(os, "sched_yield", lambda: time.sleep(0))
 
@@ -141,6 +162,8 @@ class GroundService:
         self.loop_wall = math.nan
         self.peak_rss_flight_kb = 0  # this process's peak resident memory when the loop ended
         self.holdups: list[dict] = []  # real time: loop iterations that took too long
+        self._gc = _GcClock()
+        self._cpu_mark = 0.0
         self.progress = Progress(self.duration, f"ground {scenario.name}", progress)
         self._last_hb = 0.0
         self._last_status = 0.0
@@ -151,6 +174,7 @@ class GroundService:
         signal.signal(signal.SIGTERM, self._on_signal)
         signal.signal(signal.SIGINT, self._on_signal)
         wall0 = time.perf_counter()
+        gc.callbacks.append(self._gc)
         try:
             lock = self.lockstep
             StartUp(self.agents, self.bus, self.all_ids, poll=self.poll,
@@ -181,6 +205,7 @@ class GroundService:
             raise
         finally:
             self.progress.close()
+            gc.callbacks.remove(self._gc)
         self.records.finish()
         wall = time.perf_counter() - wall0
         summary = self.summary(wall)
@@ -288,8 +313,11 @@ class GroundService:
         while not self._stopping and not all(a.done for a in agents):
             if lock is None:  # real time
                 t0 = time.monotonic()
+                gc0 = self._gc.total_s
+                self._cpu_mark = time.process_time()
                 self.poll(0.05)
-                self._held_up(time.monotonic() - t0, self._status())
+                status = self._status()
+                self._held_up(time.monotonic() - t0, status, self._gc.total_s - gc0)
                 continue
             # Samples from other processes arrive in Zenoh's FIFO without waking select:
             # poll briefly while the agents wait for them.
@@ -304,17 +332,20 @@ class GroundService:
         if lock is not None:
             lock.finish_step()
 
-    def _held_up(self, took: float, status: bool) -> None:
+    def _held_up(self, took: float, status: bool, gc_s: float = 0.0) -> None:
         """Real time: an iteration of the loop (a poll of at most 50 ms and the work it
         found) that took longer than HOLDUP_S held every agent's commands up for as long;
         logged and kept for the summary (the airframes' failsafe starts at 0.5 s)."""
         if took < HOLDUP_S:
             return
         t = min((a.time_s for a in self.agents), default=0.0)
-        log.warning("real-time loop held up %.3f s at t=%.3f s%s", took, t,
-                    " (with the status)" if status else "")
+        cpu = time.process_time() - self._cpu_mark
+        log.warning("real-time loop held up %.3f s at t=%.3f s%s (garbage collection %.3f s, "
+                    "process CPU %.3f s)", took, t, " (with the status)" if status else "",
+                    gc_s, cpu)
         if len(self.holdups) < 100:
-            self.holdups.append({"took_s": round(took, 4), "time_s": t, "status": status})
+            self.holdups.append({"took_s": round(took, 4), "time_s": t, "status": status,
+                                 "gc_s": round(gc_s, 4), "cpu_s": round(cpu, 4)})
 
     def _advance(self) -> None:
         """The lockstep rounds as far as the samples allow. A round's own samples come back
@@ -362,6 +393,9 @@ class GroundService:
                    "rejected": self.rejected(),
                    "stalled": self.stalled,
                    "loop_holdups": self.holdups,
+                   "gc": {"collections": self._gc.collections,
+                          "total_s": round(self._gc.total_s, 4),
+                          "longest_s": round(self._gc.longest_s, 4)},
                    "completed": all(a.done for a in self.agents) and self.stop_reason is None}
         if self.link == "attitude":  # only then: the rotor link's summary keeps its keys
             process["link"] = "attitude"
