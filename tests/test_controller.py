@@ -55,7 +55,9 @@ def _evaluate(model: SwarmModel, t: float, y: np.ndarray) -> dict:
             "alpha_q": aq, "V": X[:, 3:6].copy()}
 
 
-@pytest.fixture(scope="module", params=["paper", "moving-reference"])
+# the moving reference's integration to t* takes ~30 s (DOP853 at rtol 1e-13): slow
+@pytest.fixture(scope="module", params=[
+    "paper", pytest.param("moving-reference", marks=pytest.mark.slow)])
 def samples(request):
     s = load_scenario("paper")
     if request.param == "moving-reference":
