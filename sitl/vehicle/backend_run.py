@@ -4,12 +4,11 @@ serving until SIGINT/SIGTERM, the stopped line with the counters. One place for 
 from __future__ import annotations
 
 import logging
-import signal
 import socket
 from collections.abc import Callable
 
 from sitl.vehicle.config import AirframeConfig
-from sitl.vehicle.loop import Shutdown
+from sitl.vehicle.loop import stopped_by_signals
 
 log = logging.getLogger("quadswarm.airframe")
 
@@ -20,21 +19,13 @@ def serve_until_signal(backend: str, cfg: AirframeConfig, af, sock: socket.socke
     ``serve(af, sock)`` until SIGINT/SIGTERM, close ``sock``, print the stopped line with
     ``af.t_s`` and ``af.summary()``; exit code 0. ``detail``: for the log line."""
     bound = sock.getsockname()[1]
-
-    def stop(signum, frame):
-        raise Shutdown()
-
-    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     line = f"quadswarm-airframe ready backend={backend} instance={cfg.instance} port={bound}"
     try:
-        print(line, flush=True)
-        log.info("%s (%s, %s)", line, cfg.label or "-", detail)
-        serve(af, sock)
-    except Shutdown:
-        pass
+        with stopped_by_signals():
+            print(line, flush=True)
+            log.info("%s (%s, %s)", line, cfg.label or "-", detail)
+            serve(af, sock)
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         sock.close()
         summary = af.summary()
         print(f"quadswarm-airframe stopped backend={backend} t={af.t_s:.6f} "

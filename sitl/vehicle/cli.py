@@ -37,7 +37,6 @@ import dataclasses
 import logging
 import math
 import os
-import signal
 import sys
 from collections.abc import Callable
 
@@ -60,7 +59,7 @@ from sitl.vehicle.config import (
     check_config,
     default,
 )
-from sitl.vehicle.loop import EventLoop, Shutdown
+from sitl.vehicle.loop import EventLoop, stopped_by_signals
 from sitl.vehicle.sched import SCHED_CHOICES, set_scheduling
 from sitl.vehicle.signing_state import default_state_path
 from sitl.vehicle.vehicle import Airframe
@@ -263,20 +262,12 @@ def run(cfg: AirframeConfig, backend: str = "mavlink", json_port: int | None = N
     af.open()
     af.sched = set_scheduling(cfg.sched, cfg.lockstep)
     loop = EventLoop(af)
-
-    def stop(signum, frame):
-        raise Shutdown()
-
-    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        print(af.ready_line(), flush=True)
-        log.info("%s (%s)", af.ready_line(), cfg.label)
-        loop.run()
-    except Shutdown:
-        pass
+        with stopped_by_signals():
+            print(af.ready_line(), flush=True)
+            log.info("%s (%s)", af.ready_line(), cfg.label)
+            loop.run()
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         af.close()
         log.info("%s", af.summary())
     return 0

@@ -16,7 +16,10 @@ import logging
 import math
 import os
 import select
+import signal
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from protocol.link import RESOLVE_RETRY_S, MavlinkLink
 from protocol.mavlink import M
@@ -31,6 +34,24 @@ TIMER_RETRY_S = 0.01  # after an error in the wall-clock duties, try again this 
 
 class Shutdown(Exception):
     """Raised by the signal handler to leave the loop."""
+
+
+@contextmanager
+def stopped_by_signals() -> Iterator[None]:
+    """SIGINT or SIGTERM ends the block (:class:`Shutdown`, swallowed here); the previous
+    handlers are back when it ends, however it ends."""
+
+    def stop(signum, frame):
+        raise Shutdown()
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    except Shutdown:
+        pass
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 class EventLoop:
@@ -178,4 +199,4 @@ class EventLoop:
                 self.drain(0)
 
 
-__all__ = ["EventLoop", "Shutdown", "RECV_SIZE"]
+__all__ = ["EventLoop", "Shutdown", "RECV_SIZE", "stopped_by_signals"]
