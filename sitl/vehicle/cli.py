@@ -50,8 +50,8 @@ from protocol.signing import (
     SigningKeyError,
     load_signing_key,
 )
-from sitl.model.quaternion import quat_from_euler
-from sitl.model.state import POS, QUAT
+from sitl.model.quaternion import euler_from_quat, quat_from_euler
+from sitl.model.state import POS, QUAT, STATE_SIZE
 from sitl.vehicle.config import (
     PERSONALITIES,
     STATUS_REPORT_S,
@@ -74,6 +74,23 @@ def _floats(n: int) -> Callable[[str], list[float]]:
             raise argparse.ArgumentTypeError(f"expected {n} comma-separated finite numbers")
         return vals
     return parse
+
+
+#: ``--start``: the initial state as configured, or landed below it
+START_CHOICES = ("scenario", "landed")
+
+
+def landed_below(x0: np.ndarray) -> np.ndarray:
+    """The state on the ground below ``x0``: position (x0, y0, 0), level with the yaw of
+    ``x0``'s attitude (paper (5)), zero velocity and body rates. A stock autopilot (PX4,
+    ArduPilot) must start landed and take off itself, where the scenario puts the aircraft
+    in the air."""
+    x = np.asarray(x0, dtype=float)
+    yaw = float(euler_from_quat(np.ascontiguousarray(x[QUAT]))[2])
+    out = np.zeros(STATE_SIZE)
+    out[0:2] = x[0:2]
+    out[QUAT] = quat_from_euler(0.0, 0.0, yaw)
+    return out
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -126,6 +143,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--motor-tau", type=float)
     g.add_argument("--position", type=_floats(3), metavar="X,Y,Z", help="paper frame, m")
     g.add_argument("--euler-deg", type=_floats(3), metavar="ROLL,PITCH,YAW", help="paper (5)")
+    p.add_argument("--start", choices=START_CHOICES, default="scenario",
+                   help="scenario: the initial state as given (default); landed: on the ground "
+                        "below it (x0, y0, z = 0), level, the initial yaw, at rest (a stock "
+                        "autopilot takes off itself: docs/autopilot-in-the-loop.md)")
     g.add_argument("--physics-rate", type=float)
     g.add_argument("--control-rate", type=float)
     g.add_argument("--gravity", type=float)
@@ -175,6 +196,8 @@ def config_from_args(a: argparse.Namespace, base: AirframeConfig | None = None) 
     if a.euler_deg is not None:
         r = np.radians(a.euler_deg)
         x0[QUAT] = quat_from_euler(r[0], r[1], r[2])
+    if getattr(a, "start", "scenario") == "landed":
+        x0 = landed_below(x0)
     noise = a.imu_noise or (0.0, 0.0)
     i = a.instance
     key = load_signing_key(a.signing_key_file)
@@ -292,4 +315,5 @@ def run_from_args(a: argparse.Namespace,
         return 2
 
 
-__all__ = ["add_arguments", "config_from_args", "run", "run_from_args", "setup_logging"]
+__all__ = ["START_CHOICES", "add_arguments", "config_from_args", "landed_below", "run",
+           "run_from_args", "setup_logging"]
