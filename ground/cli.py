@@ -9,6 +9,7 @@
     quadswarm airframe --instance I --scenario FILE [--gcs] [--realtime] [--quiet]
     quadswarm ground --scenario FILE [--aircraft I [J ...]] [--realtime]
     quadswarm run --scenario paper --out DIR [--realtime] [--duration S]
+    quadswarm run --scenario paper --out DIR --autopilot px4|ardupilot
     quadswarm router --config docker/zenoh-router.json5 [--listen EP]
     quadswarm health --port 14580 [--host H] [--timeout S]
     quadswarm compose --scenario paper [--out docker/compose.yaml]
@@ -289,8 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "its next datagram before blocking (default 2000; 0: always block, "
                         "for a machine you share)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--signing", choices=["on", "off"], default="on",
-                   help="MAVLink 2 signing with a key generated for the run (default on)")
+    p.add_argument("--signing", choices=["on", "off"], default=None,
+                   help="MAVLink 2 signing with a key generated for the run (default on; "
+                        "off with --autopilot)")
     p.add_argument("--signing-key-file", default=None, metavar="F",
                    help="sign with this key instead of a generated one")
     p.add_argument("--zenoh-auth", choices=["on", "off"], default="on",
@@ -302,6 +304,11 @@ def build_parser() -> argparse.ArgumentParser:
     from ground.service.args import add_link_arguments
 
     add_link_arguments(p, ", lockstep only")
+    p.set_defaults(link=None)  # None: not given (rotors; --autopilot implies attitude)
+    p.add_argument("--autopilot", choices=["px4", "ardupilot"], default=None,
+                   help="a stock PX4 / ArduPilot SITL per aircraft between airframe and "
+                        "agent ($QUADSWARM_PX4_BIN / $QUADSWARM_ARDUPILOT_BIN; real time, "
+                        "attitude link, unsigned MAVLink: docs/autopilot-in-the-loop.md)")
     from ground.ops.router import add_router_arguments
 
     p = sub.add_parser("router", help="a Zenoh router (zenoh-python) from a JSON5 config")

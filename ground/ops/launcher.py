@@ -17,6 +17,15 @@ removes the directory when the run ends, however it ends (but a ``kill -9`` of t
 launcher: the directory, mode 0700, then stays in the temporary directory).
 ``signing="off"`` / ``zenoh_auth=False`` opt out; an operator's key file or Zenoh config
 replaces the generated one.
+
+``autopilot="px4"|"ardupilot"`` (``quadswarm run --autopilot``, docs/autopilot-in-the-loop.md)
+puts a stock autopilot between each airframe and its agent: the airframes run the simulator
+backend of that autopilot and start landed (``--backend X --start landed``), one autopilot
+process per aircraft (``ground.ops.autopilots``: argv, environment, a working directory
+under ``OUT/autopilots/``, its output in ``OUT/logs/``), then ``quadswarm ground
+--autopilot X`` (real time, attitude link; MAVLink unsigned, as stock autopilots start).
+:func:`autopilot_refusal` and :func:`ground.ops.autopilots.missing` are checked before any
+process starts.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ import sys
 import time
 from pathlib import Path
 
+from ground.ops import autopilots as ap
 from ground.ops.secrets import RunSecrets, write_run_secrets
 from protocol import ports
 
@@ -82,7 +92,13 @@ class Launcher:
                  spin_us: float = DEFAULT_SPIN_US, signing: bool = True,
                  signing_key_file: str | None = None, zenoh_auth: bool = True,
                  zenoh_config: str | None = None, link: str = "rotors",
-                 attitude_lead: bool = True) -> None:
+                 attitude_lead: bool = True, autopilot: str | None = None) -> None:
+        if autopilot is not None and autopilot not in ap.AUTOPILOTS:
+            raise ValueError(f"autopilot must be one of {', '.join(ap.AUTOPILOTS)}, "
+                             f"got {autopilot!r}")
+        self.autopilot = autopilot
+        if autopilot is not None:  # the ground's --autopilot mode is real time, attitude link
+            link, realtime, signing = "rotors", True, False
         if link not in ("rotors", "attitude"):
             raise ValueError(f"link must be rotors or attitude, got {link!r}")
         if link == "attitude" and realtime:
@@ -111,6 +127,7 @@ class Launcher:
         self.secrets: RunSecrets | None = None
         self.children: dict[str, subprocess.Popen] = {}
         self.reason: str | None = None
+        self.scenario = None  # loaded by start()
 
     def _spawn(self, name: str, args: list[str], log_path: Path | None) -> None:
         out = open(log_path, "w") if log_path else subprocess.DEVNULL  # noqa: SIM115
@@ -131,7 +148,11 @@ class Launcher:
         from ground.scenario.loader import load_scenario
 
         # once here, not in every child at once (ground.ops.warm)
-        warm_caches(load_scenario(self.scenario_arg), None if self.quiet else "quadswarm run")
+        self.scenario = load_scenario(self.scenario_arg)
+        warm_caches(self.scenario, None if self.quiet else "quadswarm run")
+        if self.autopilot is not None:
+            self._start_with_autopilots()
+            return
         self.out_dir.mkdir(parents=True, exist_ok=True)
         logs = self.out_dir / "logs"
         logs.mkdir(exist_ok=True)
@@ -173,6 +194,62 @@ class Launcher:
             [*QUADSWARM, *g], stdin=subprocess.DEVNULL,
             stdout=open(logs / "ground.out", "w"),  # noqa: SIM115
             env=self._env(), preexec_fn=_die_with_parent)
+
+    def _start_with_autopilots(self) -> None:
+        """Airframes on the autopilot's simulator link, landed; the autopilots; the ground
+        in its ``--autopilot`` mode (module docstring)."""
+        assert self.autopilot is not None and self.scenario is not None
+        logs = self.out_dir / "logs"
+        bp = ["--base-port", str(self.base_port)] if self.base_port else []
+        self.secrets = write_run_secrets(
+            signing=False, zenoh_auth=self.zenoh_auth,
+            ground_aircraft=tuple(ports.system_id(i) for i in range(self.n)))
+        atexit.register(self.secrets.remove)
+        zconf = self.zenoh_config or self.secrets.ground_zenoh_config
+        zen = ["--zenoh-config", str(zconf)] if zconf else []
+        for i in range(self.n):
+            self._spawn(f"airframe-{i}", [
+                "airframe", "--instance", str(i), "--scenario", self.scenario_arg, "--quiet",
+                "--backend", self.autopilot, "--start", "landed", "--bind-host", "127.0.0.1",
+                *self.extra_airframe], logs / f"airframe-{i}.log")
+        for i in range(self.n):
+            cmd = self.autopilot_command(i)
+            self.children[cmd.name] = subprocess.Popen(
+                list(cmd.argv), cwd=cmd.cwd, env=cmd.environment(self._env()),
+                stdin=subprocess.DEVNULL, stdout=open(logs / f"{cmd.name}.log", "w"),  # noqa: SIM115
+                stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
+        g = ["ground", "--autopilot", self.autopilot, "--scenario", self.scenario_arg,
+             "--out", str(self.out_dir), "--swarm", self.swarm,
+             "--zenoh-listen", self.zenoh_listen, "--bind", "127.0.0.1", *bp, *zen,
+             *self.extra_ground]
+        if self.duration is not None:
+            g += ["--duration", str(self.duration)]
+        if self.quiet:
+            g.append("--quiet")
+        self.children["ground"] = subprocess.Popen(
+            [*QUADSWARM, *g], stdin=subprocess.DEVNULL,
+            stdout=open(logs / "ground.out", "w"),  # noqa: SIM115
+            env=self._env(), preexec_fn=_die_with_parent)
+
+    def autopilot_command(self, i: int) -> ap.AutopilotCommand:
+        """The autopilot process of instance ``i`` (``ground.ops.autopilots``), its working
+        directory ``OUT/autopilots/<name>`` made ready."""
+        assert self.autopilot is not None
+        work = self.out_dir / "autopilots" / f"{self.autopilot}-{i}"
+        if self.autopilot == "px4":
+            exe = os.environ[ap.PX4_BIN_ENV]
+            etc = ap.prepare_px4_workdir(exe, work)
+            return ap.px4_command(exe, i, str(work), str(etc))
+        from ground.ops.vehicle import airframe_config_from_scenario
+        from sitl.model.quaternion import euler_from_quat
+
+        work.mkdir(parents=True, exist_ok=True)
+        cfg = airframe_config_from_scenario(self.scenario, i)  # its home: the airframe's
+        yaw = float(euler_from_quat(cfg.initial_state[6:10].copy())[2])
+        return ap.ardupilot_command(
+            os.environ[ap.ARDUPILOT_BIN_ENV], i, str(work),
+            ground_port=ports.PortPlan(base_port=self.base_port).offboard_remote(i),
+            home=cfg.home, yaw_rad=yaw)
 
     def wait(self) -> int:
         deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
@@ -220,7 +297,7 @@ class Launcher:
         rep = {"reason": self.reason, "completed": self.reason is None,
                "exit_codes": {n: p.returncode for n, p in self.children.items()},
                "zenoh_endpoint": self.zenoh_listen, "spin_us": self.spin_us,
-               "signing": bool(self.signing),
+               "signing": bool(self.signing), "autopilot": self.autopilot,
                "zenoh_auth": "generated" if self.zenoh_auth else
                ("operator config" if self.zenoh_config else "off")}
         tmp = self.out_dir / "run.json.partial"
@@ -250,11 +327,62 @@ def _fmt(value, spec: str) -> str:
         return str(value)
 
 
+def autopilot_refusal(args) -> str | None:
+    """Why ``quadswarm run --autopilot X`` refuses the other options given (None: accepted).
+    The ground's autopilot mode is real time on the attitude link, unsigned (stock autopilots
+    start without a signing key) and PX4's ports are fixed (px4-rc.mavlink)."""
+    x = args.autopilot
+    if getattr(args, "link", None) == "rotors":
+        return (f"--autopilot {x} flies attitude setpoints (SET_ATTITUDE_TARGET) through the "
+                f"autopilot: not with --link rotors")
+    if getattr(args, "signing", None) == "on":
+        return (f"--autopilot {x}: MAVLink to a stock autopilot is unsigned (it starts without "
+                "a key): not with --signing on")
+    if getattr(args, "signing_key_file", None):
+        return (f"--autopilot {x}: MAVLink to a stock autopilot is unsigned: not with "
+                "--signing-key-file")
+    if x == "px4" and args.base_port is not None:
+        return ("--autopilot px4: PX4 sends instance I's MAVLink to UDP 14540+I "
+                "(px4-rc.mavlink): not with --base-port")
+    return None
+
+
+def _autopilot_checks(args, n_aircraft: int | None) -> int | None:
+    """Exit code 2 (with the reasons on stderr) when ``--autopilot`` cannot run."""
+    why = autopilot_refusal(args)
+    if why is None and n_aircraft is not None and args.autopilot == "px4" \
+            and n_aircraft > ap.PX4_MAX_INSTANCE + 1:
+        why = (f"--autopilot px4: {n_aircraft} aircraft, but PX4 sends every instance above "
+               f"{ap.PX4_MAX_INSTANCE} to UDP 14549 (px4-rc.mavlink): at most "
+               f"{ap.PX4_MAX_INSTANCE + 1}")
+    if why is not None:
+        print(f"quadswarm run: {why}", file=sys.stderr)
+        return 2
+    return None
+
+
 def main_run(args) -> int:
     from ground.scenario.loader import load_scenario
 
+    autopilot = getattr(args, "autopilot", None)
+    if autopilot is not None:  # before anything starts: options, then the binaries
+        rc = _autopilot_checks(args, None)
+        if rc is not None:
+            return rc
+        items = ap.missing(autopilot)
+        if items:
+            print(f"quadswarm run: --autopilot {autopilot}: cannot start, missing:",
+                  file=sys.stderr)
+            for item in items:
+                print(f"  {item}", file=sys.stderr)
+            return 2
     scenario = load_scenario(args.scenario)
-    if getattr(args, "link", "rotors") == "attitude" and not args.realtime:
+    if autopilot is not None:
+        rc = _autopilot_checks(args, scenario.n_aircraft)
+        if rc is not None:
+            return rc
+    link = getattr(args, "link", None) or "rotors"
+    if autopilot is None and link == "attitude" and not args.realtime:
         from ground.sim.fixed_step import attitude_link_refusal
 
         why = attitude_link_refusal(scenario)
@@ -267,7 +395,7 @@ def main_run(args) -> int:
     if why:
         print(f"quadswarm run: --out {why}", file=sys.stderr)
         return 2
-    signing = getattr(args, "signing", "on") != "off"
+    signing = (getattr(args, "signing", None) or "on") != "off"
     try:
         launcher = Launcher(args.scenario, scenario.n_aircraft, args.out,
                             realtime=args.realtime, duration=args.duration, quiet=args.quiet,
@@ -277,8 +405,9 @@ def main_run(args) -> int:
                             signing_key_file=getattr(args, "signing_key_file", None),
                             zenoh_auth=getattr(args, "zenoh_auth", "on") != "off",
                             zenoh_config=getattr(args, "zenoh_config", None),
-                            link=getattr(args, "link", "rotors"),
-                            attitude_lead=getattr(args, "attitude_lead", "on") == "on")
+                            link=link,
+                            attitude_lead=getattr(args, "attitude_lead", "on") == "on",
+                            autopilot=autopilot)
     except ValueError as exc:
         print(f"quadswarm run: {exc}", file=sys.stderr)
         return 2
