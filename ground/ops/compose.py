@@ -126,6 +126,10 @@ class Service:
     depends_on: tuple[tuple[str, str], ...] = ()
     restart: str = "no"
     secrets: tuple[str, ...] = ()  # compose secrets (names; mounted at /run/secrets/NAME)
+    #: rendered only when set (``--autopilot``), so the other files stay byte for byte
+    network_mode: str = ""  # e.g. "service:ground": that service's network namespace
+    set_entrypoint: bool = False  # render ``entrypoint: [entrypoint]`` (the image's is replaced)
+    literal_environment: dict[str, str] = field(default_factory=dict)  # no ${NAME:-} defaults
 
 
 def _scenario_arg(scenario_file: str | Path, scenario_path: str) -> tuple[str, int]:
@@ -147,7 +151,10 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
                      base_port: int | None = None, realtime: bool = False,
                      signing_key_file: str | None = None,
                      zenoh_port: int = ZENOH_PORT, out_path: str = OUT_MOUNT,
-                     auth: bool = True, secrets_path: str = SECRETS_MOUNT) -> list[Service]:
+                     auth: bool = True, secrets_path: str = SECRETS_MOUNT,
+                     autopilot: str | None = None, autopilot_image: str | None = None,
+                     autopilot_bin: str | None = None,
+                     autopilot_file_host: str | None = None) -> list[Service]:
     """The services of the swarm of ``scenario_file`` (a name or TOML path; N = its aircraft).
 
     ``scenario_path`` is the directory the services see the scenario file in (the compose
@@ -160,7 +167,17 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
     them under ``secrets_path`` (a host directory to run the commands without containers);
     then ``router_config`` is unused (the router's config is a secret) and an operator's
     ``signing_key_file`` still replaces the generated key.
+    ``autopilot`` ("px4" / "ardupilot"): the stock autopilot in the loop
+    (:func:`autopilot_services`; the other ``autopilot_*`` arguments are its).
     """
+    if autopilot is not None:
+        return autopilot_services(
+            scenario_file, autopilot, swarm=swarm, image=image, zenoh_image=zenoh_image,
+            scenario_path=scenario_path, scenario_dir_host=scenario_dir_host,
+            router_config=router_config, router_config_host=router_config_host,
+            base_port=base_port, zenoh_port=zenoh_port, out_path=out_path, auth=auth,
+            secrets_path=secrets_path, autopilot_image=autopilot_image,
+            autopilot_bin=autopilot_bin, autopilot_file_host=autopilot_file_host)
     scenario_arg, n = _scenario_arg(scenario_file, scenario_path)
     plan = ports.PortPlan(base_port=base_port)
     zenoh_image = zenoh_image or f"eclipse/zenoh:{zenoh_version()}"
@@ -220,6 +237,133 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
     return out
 
 
+# -- autopilot in the loop ----------------------------------------------------------------
+
+#: the images users of these autopilots already run (docs/autopilot-in-the-loop.md): PX4
+#: SITL built in ``/root/Firmware`` (jonasvautherin/px4-gazebo-headless, the image of MAVSDK's
+#: examples), ArduPilot SITL built in ``/ardupilot`` (radarku/ardupilot-sitl); the binary
+#: paths are those images' build locations, not checked here (no image could be pulled)
+DEFAULT_AUTOPILOT_IMAGE = {"px4": "jonasvautherin/px4-gazebo-headless:1.14.3",
+                           "ardupilot": "radarku/ardupilot-sitl:latest"}
+DEFAULT_AUTOPILOT_BIN = {"px4": "/root/Firmware/build/px4_sitl_default/bin/px4",
+                         "ardupilot": "/ardupilot/build/sitl/bin/arducopter"}
+#: where our airframe / parameter file goes in the autopilot's container
+ARDUPILOT_PARAM_MOUNT = "/quadswarm/quadswarm-plus.parm"
+
+
+def _autopilot_file_mount(autopilot: str, autopilot_bin: str) -> str:
+    """PX4: our airframe inside the build's ROMFS (rcS reads
+    ``etc/init.d-posix/airframes/4100_*``); ArduPilot: the ``--defaults`` file."""
+    from pathlib import PurePosixPath
+
+    from ground.ops import autopilots as ap
+
+    if autopilot == "px4":
+        etc = PurePosixPath(autopilot_bin).parent.parent / "etc"
+        return str(etc / "init.d-posix" / "airframes" / ap.PX4_AIRFRAME_FILE.name)
+    return ARDUPILOT_PARAM_MOUNT
+
+
+def autopilot_services(scenario_file: str | Path, autopilot: str, *, swarm: str = "default",
+                       image: str = DEFAULT_IMAGE, zenoh_image: str | None = None,
+                       scenario_path: str = SCENARIO_MOUNT,
+                       scenario_dir_host: str = "../scenarios",
+                       router_config: str = ROUTER_CONFIG_MOUNT,
+                       router_config_host: str = "./zenoh-router.json5",
+                       base_port: int | None = None, zenoh_port: int = ZENOH_PORT,
+                       out_path: str = OUT_MOUNT, auth: bool = True,
+                       secrets_path: str = SECRETS_MOUNT, autopilot_image: str | None = None,
+                       autopilot_bin: str | None = None,
+                       autopilot_file_host: str | None = None) -> list[Service]:
+    """The swarm with a stock autopilot per aircraft (``quadswarm compose --autopilot``).
+
+    ``zenoh-router`` as without; ``ground`` runs ``quadswarm ground --autopilot X`` on
+    127.0.0.1; every ``airframe-I`` (``--backend X --start landed``) and its autopilot
+    ``px4-I`` / ``ardupilot-I`` (``autopilot_image``, ``autopilot_bin`` its binary there, the
+    argv and environment of :mod:`ground.ops.autopilots`) share the ground's network
+    namespace (``network_mode: service:ground``): PX4's onboard link sends to 127.0.0.1
+    (px4-rc.mavlink) and ArduPilot takes IPv4 numbers only (Socket.cpp), so everything meets
+    on loopback with PX4's / ArduPilot's own per-instance ports, as on one host.
+    ``autopilot_file_host``: our airframe (PX4) or parameter file (ArduPilot), relative to
+    the compose file, mounted read-only. MAVLink is unsigned (stock autopilots start
+    without a key); Zenoh authentication stays.
+    """
+    from ground.ops import autopilots as ap
+    from ground.ops.vehicle import airframe_config_from_scenario
+    from ground.scenario.loader import load_scenario
+    from sitl.model.quaternion import euler_from_quat
+
+    if autopilot not in ap.AUTOPILOTS:
+        raise ValueError(f"autopilot must be one of {', '.join(ap.AUTOPILOTS)}, "
+                         f"got {autopilot!r}")
+    if autopilot == "px4" and base_port is not None:
+        raise ValueError("--autopilot px4: PX4 sends instance I's MAVLink to UDP 14540+I "
+                         "(px4-rc.mavlink): not with --base-port")
+    scenario_arg, n = _scenario_arg(scenario_file, scenario_path)
+    if autopilot == "px4" and n > ap.PX4_MAX_INSTANCE + 1:
+        raise ValueError(f"--autopilot px4: {n} aircraft, at most {ap.PX4_MAX_INSTANCE + 1} "
+                         "(px4-rc.mavlink sends every instance above 9 to UDP 14549)")
+    plan = ports.PortPlan(base_port=base_port)
+    zenoh_image = zenoh_image or f"eclipse/zenoh:{zenoh_version()}"
+    autopilot_image = autopilot_image or DEFAULT_AUTOPILOT_IMAGE[autopilot]
+    autopilot_bin = autopilot_bin or DEFAULT_AUTOPILOT_BIN[autopilot]
+    if autopilot_file_host is None:
+        autopilot_file_host = ("./px4/4100_quadswarm_plus" if autopilot == "px4"
+                               else "./ardupilot/quadswarm-plus.parm")
+    file_mount = _autopilot_file_mount(autopilot, autopilot_bin)
+    bp = ("--base-port", str(base_port)) if base_port is not None else ()
+    sp = secrets_path.rstrip("/")
+    scen_vol = (f"{scenario_dir_host}:{scenario_path}:ro",)
+    # the vehicles' initial yaw (ArduPilot's --home heading), from the scenario itself
+    scenario = load_scenario(scenario_file, check=False)
+    netns = f"service:{GROUND}"
+    if auth:
+        router_config = f"{sp}/{ROUTER_CONFIG_SECRET}"
+    out = [Service(
+        name=ROUTER, image=zenoh_image, entrypoint="zenohd", build=False, hostname=ROUTER,
+        command=("--config", router_config),
+        local_command=("router", "--config", router_config),
+        ports=(f"{zenoh_port}:{zenoh_port}/tcp",),
+        volumes=() if auth else (f"{router_config_host}:{router_config}:ro",),
+        restart="unless-stopped",
+        secrets=(ROUTER_CONFIG_SECRET, ZENOH_USERS_NAME) if auth else ())]
+    gcmd = ("ground", "--autopilot", autopilot, "--scenario", scenario_arg, "--bind",
+            "127.0.0.1", "--out", out_path, *bp)
+    out.append(Service(
+        name=GROUND, image=image, hostname=GROUND, command=gcmd, local_command=gcmd,
+        environment={"QUADSWARM_SWARM": swarm, "QUADSWARM_ZENOH_MODE": "client",
+                     "QUADSWARM_ZENOH_CONNECT": f"tcp/{ROUTER}:{zenoh_port}",
+                     "QUADSWARM_DURATION": "",
+                     **({"QUADSWARM_ZENOH_CONFIG": f"{sp}/{GROUND_ZENOH_SECRET}"}
+                        if auth else {})},
+        volumes=scen_vol + (f"{OUT_VOLUME}:{out_path}",),
+        depends_on=((ROUTER, "service_started"),),
+        secrets=(GROUND_ZENOH_SECRET,) if auth else ()))
+    for i in range(n):
+        name = f"airframe-{i}"
+        cmd = ("airframe", "--instance", str(i), "--scenario", scenario_arg, "--backend",
+               autopilot, "--start", "landed", "--bind-host", "127.0.0.1")
+        out.append(Service(
+            name=name, image=image, command=cmd, local_command=cmd, volumes=scen_vol,
+            network_mode=netns, depends_on=((GROUND, "service_started"),),
+            restart="on-failure"))
+        if autopilot == "px4":
+            ac = ap.px4_command(autopilot_bin, i, f"/tmp/px4-rootfs-{i}",
+                                str(Path(file_mount).parent.parent.parent))
+        else:
+            cfg = airframe_config_from_scenario(scenario, i)
+            yaw = float(euler_from_quat(cfg.initial_state[6:10].copy())[2])
+            ac = ap.ardupilot_command(autopilot_bin, i, ".", ground_port=plan.offboard_remote(i),
+                                      home=cfg.home, yaw_rad=yaw, param_file=file_mount)
+        out.append(Service(
+            name=ac.name, image=autopilot_image, entrypoint=ac.argv[0], set_entrypoint=True,
+            build=False, command=ac.argv[1:], local_command=ac.argv,
+            literal_environment=dict(ac.env), network_mode=netns,
+            volumes=(f"{autopilot_file_host}:{file_mount}:ro",),
+            depends_on=((name, "service_started"),), restart="on-failure"))
+    return out
+
+
 # -- YAML ---------------------------------------------------------------------------------
 
 _PLAIN = re.compile(r"[A-Za-z_/.][A-Za-z0-9_./@+-]*")
@@ -263,13 +407,21 @@ def compose_yaml(services: list[Service], *, header: str = "quadswarm compose --
                       f"      dockerfile: {_q(dockerfile)}"]
         if s.hostname:
             lines.append(f"    hostname: {_q(s.hostname)}")
+        if s.network_mode:
+            lines.append(f"    network_mode: {_q(s.network_mode)}")
+        if s.set_entrypoint:
+            lines.append(f"    entrypoint: {_flow([s.entrypoint])}")
         lines.append(f"    command: {_flow(s.command)}")
-        if s.environment:
+        if s.environment or s.literal_environment:
             lines.append("    environment:")
             for k, v in s.environment.items():
                 if "$" in v or "}" in v:  # would end or nest the interpolation
                     raise ValueError(f"{s.name}: {k}={v!r}: '$' and '}}' are not allowed")
                 lines.append(f"      {k}: {_q('${' + k + ':-' + v + '}')}")
+            for k, v in s.literal_environment.items():
+                if "$" in v:
+                    raise ValueError(f"{s.name}: {k}={v!r}: '$' is not allowed")
+                lines.append(f"      {k}: {json.dumps(v)}")
         if s.ports:
             lines.append("    ports:")
             lines += [f"      - {json.dumps(p)}" for p in s.ports]
@@ -364,6 +516,18 @@ def add_compose_arguments(p: argparse.ArgumentParser) -> None:
                    help="also write the override file that runs the router as `quadswarm "
                         "router` in the swarm's image (where the router image cannot be "
                         "pulled; docker/compose.router.yaml beside the shipped file)")
+    p.add_argument("--autopilot", choices=["px4", "ardupilot"], default=None,
+                   help="a stock PX4 / ArduPilot SITL container per aircraft between its "
+                        "airframe and the ground (docs/autopilot-in-the-loop.md)")
+    p.add_argument("--px4-image", default=DEFAULT_AUTOPILOT_IMAGE["px4"],
+                   help="--autopilot px4: image with a PX4 SITL build (default %(default)s)")
+    p.add_argument("--ardupilot-image", default=DEFAULT_AUTOPILOT_IMAGE["ardupilot"],
+                   help="--autopilot ardupilot: image with an ArduCopter SITL build "
+                        "(default %(default)s)")
+    p.add_argument("--autopilot-bin", default=None, metavar="PATH",
+                   help="the autopilot's binary inside its image (default "
+                        f"{DEFAULT_AUTOPILOT_BIN['px4']} for PX4, "
+                        f"{DEFAULT_AUTOPILOT_BIN['ardupilot']} for ArduPilot)")
     p.add_argument("--scenario-dir", default=None, metavar="HOST_DIR",
                    help="mount source of /scenarios (default: the scenario's directory, "
                         "relative to the output file's directory, or docker/ for stdout)")
@@ -377,8 +541,15 @@ def _header(args: argparse.Namespace) -> str:
                                  ("--base-port", args.base_port, None),
                                  ("--signing-key-file", args.signing_key_file, None),
                                  ("--scenario-dir", args.scenario_dir, None),
-                                 ("--secrets-path", args.secrets_path, SECRETS_MOUNT)):
-        if value != default:
+                                 ("--secrets-path", args.secrets_path, SECRETS_MOUNT),
+                                 ("--autopilot", getattr(args, "autopilot", None), None),
+                                 ("--px4-image", getattr(args, "px4_image", None),
+                                  DEFAULT_AUTOPILOT_IMAGE["px4"]),
+                                 ("--ardupilot-image", getattr(args, "ardupilot_image", None),
+                                  DEFAULT_AUTOPILOT_IMAGE["ardupilot"]),
+                                 ("--autopilot-bin", getattr(args, "autopilot_bin", None),
+                                  None)):
+        if value != default and value is not None:
             parts += [flag, str(value)]
     if args.realtime:
         parts.append("--realtime")
@@ -399,12 +570,32 @@ def main_compose(args: argparse.Namespace) -> int:
         if not scen_dir.startswith("."):
             scen_dir = "./" + scen_dir
     context = os.path.relpath(REPO_ROOT, base)
-    services = compose_services(args.scenario, swarm=args.swarm, image=args.image,
-                                zenoh_image=args.zenoh_image, scenario_dir_host=scen_dir,
-                                router_config_host=_rel(ROUTER_CONFIG_FILE, base),
-                                base_port=args.base_port, realtime=args.realtime,
-                                signing_key_file=args.signing_key_file,
-                                auth=args.auth == "on", secrets_path=args.secrets_path)
+    autopilot = getattr(args, "autopilot", None)
+    extra: dict = {}
+    if autopilot is not None:
+        from ground.ops import autopilots as ap
+
+        if args.signing_key_file:  # (--realtime is implied: the ground's autopilot mode)
+            print(f"quadswarm compose: --autopilot {autopilot}: MAVLink to a stock autopilot "
+                  "is unsigned (it starts without a key): not with --signing-key-file",
+                  file=sys.stderr)
+            return 2
+        own = ap.PX4_AIRFRAME_FILE if autopilot == "px4" else ap.ARDUPILOT_PARAM_FILE
+        extra = {"autopilot": autopilot, "autopilot_bin": args.autopilot_bin,
+                 "autopilot_image": args.px4_image if autopilot == "px4"
+                 else args.ardupilot_image, "autopilot_file_host": _rel(own, base)}
+    try:
+        services = compose_services(args.scenario, swarm=args.swarm, image=args.image,
+                                    zenoh_image=args.zenoh_image, scenario_dir_host=scen_dir,
+                                    router_config_host=_rel(ROUTER_CONFIG_FILE, base),
+                                    base_port=args.base_port, realtime=args.realtime,
+                                    signing_key_file=args.signing_key_file,
+                                    auth=args.auth == "on", secrets_path=args.secrets_path,
+                                    **extra)
+    except ValueError as exc:
+        print(f"quadswarm compose: {exc}", file=sys.stderr)
+        return 2
+    n_airframes = sum(s.name.startswith("airframe-") for s in services)
     text = compose_yaml(services, header=_header(args), build_context=context,
                         dockerfile=os.path.relpath(DOCKER_DIR / "Dockerfile", REPO_ROOT))
     if args.auth == "on":
@@ -412,7 +603,7 @@ def main_compose(args: argparse.Namespace) -> int:
 
         sdir = base / SECRETS_DIR
         try:
-            written = write_deployment_secrets(sdir, len(services) - 2,
+            written = write_deployment_secrets(sdir, n_airframes,
                                                secrets_path=args.secrets_path)
         except (FileExistsError, OSError) as exc:
             print(f"quadswarm compose: secrets: {exc}", file=sys.stderr)
@@ -437,7 +628,7 @@ def main_compose(args: argparse.Namespace) -> int:
     else:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text)
-        print(f"wrote {args.out} ({len(services) - 2} airframes)", file=sys.stderr)
+        print(f"wrote {args.out} ({n_airframes} airframes)", file=sys.stderr)
     return 0
 
 
@@ -446,5 +637,6 @@ def _rel(path: Path, base: Path) -> str:
     return r if r.startswith(".") else "./" + r
 
 
-__all__ = ["Service", "compose_services", "compose_yaml", "router_override_yaml",
+__all__ = ["DEFAULT_AUTOPILOT_BIN", "DEFAULT_AUTOPILOT_IMAGE", "Service", "autopilot_services",
+           "compose_services", "compose_yaml", "router_override_yaml",
            "zenoh_version", "main_compose", "add_compose_arguments"]
