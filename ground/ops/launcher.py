@@ -150,12 +150,12 @@ class Launcher:
         # once here, not in every child at once (ground.ops.warm)
         self.scenario = load_scenario(self.scenario_arg)
         warm_caches(self.scenario, None if self.quiet else "quadswarm run")
-        if self.autopilot is not None:
-            self._start_with_autopilots()
-            return
         self.out_dir.mkdir(parents=True, exist_ok=True)
         logs = self.out_dir / "logs"
         logs.mkdir(exist_ok=True)
+        if self.autopilot is not None:
+            self._start_with_autopilots()
+            return
         bp = ["--base-port", str(self.base_port)] if self.base_port else []
         # a caller that passes its own key in the extra arguments signs (fuzz benches)
         caller_signs = "--signing-key-file" in self.extra_ground + self.extra_airframe
