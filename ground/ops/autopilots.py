@@ -23,9 +23,9 @@ ArduPilot
     ``libraries/AP_HAL_SITL/SITL_cmdline.cpp`` (``--model JSON:ADDR``, ``-I N`` adds 10 N to
     every port, so SIM_JSON sends to 9002+10 I; ``--defaults FILE``; ``--serial0 DEVICE``;
     ``--sysid ID`` sets MAV_SYSID; ``--home LAT,LON,ALT,HDG``; eeprom and logs in the working
-    directory), ``libraries/AP_HAL/utility/Socket.cpp`` (addresses go through ``inet_addr``:
-    IPv4 numbers, no host names) and ``Tools/autotest/sim_vehicle.py`` (``-I`` per instance,
-    ``--model JSON:127.0.0.1``).
+    directory) and ``libraries/AP_HAL/utility/Socket.cpp`` (addresses go through
+    ``inet_addr``: IPv4 numbers, no host names); ``--model JSON:127.0.0.1`` is the model
+    ``sim_vehicle.py`` users give (docs/ardupilot.md).
 """
 
 from __future__ import annotations
