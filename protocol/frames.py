@@ -31,7 +31,8 @@ T_BODY = np.diag([1.0, -1.0, -1.0])  # FLU <-> FRD
 __all__ = [
     "enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu", "quat_paper_to_ned",
     "quat_ned_to_paper", "euler_paper_to_ned", "euler_ned_to_paper", "quat_to_matrix",
-    "euler_from_quat_ned", "state_to_mavlink", "state_from_odometry", "wrap_pi",
+    "euler_from_quat_ned", "state_to_mavlink", "state_from_odometry",
+    "state_from_local_position", "wrap_pi",
 ]
 
 
@@ -152,3 +153,12 @@ def state_from_odometry(pos_ned, q_ned_frd, vel_frd, rates_frd) -> np.ndarray:
         2 * (x * z - w * y) * u + 2 * (y * z + w * x) * v_
         + (w * w - x * x - y * y + z * z) * wz,
         w, x, y, z, rates_frd[0], -rates_frd[1], -rates_frd[2]), dtype=float)
+
+
+def state_from_local_position(pos_ned, vel_ned, q_ned_frd, rates_frd) -> np.ndarray:
+    """Paper 13-state from LOCAL_POSITION_NED (position and earth velocity, NED) and
+    ATTITUDE_QUATERNION (attitude NED -> FRD, body rates FRD): the telemetry every stock
+    autopilot streams (PX4 and ArduPilot alike), where ours sends ODOMETRY."""
+    x = state_from_odometry(pos_ned, q_ned_frd, (0.0, 0.0, 0.0), rates_frd)
+    x[3], x[4], x[5] = vel_ned[1], vel_ned[0], -vel_ned[2]
+    return x

@@ -57,6 +57,13 @@ def add_ground_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
                    help="lockstep: busy-poll (yielding the CPU) this long for telemetry after "
                         "each command and arrival (faster lockstep, CPU kept busy; 0: block)")
+    p.add_argument("--autopilot", choices=["px4", "ardupilot"], default=None,
+                   help="fly stock PX4 / ArduCopter autopilots on their MAVLink ports: real "
+                        "time, the autopilot's own take-off, then stage 1 as attitude "
+                        "setpoints in OFFBOARD / GUIDED (docs/autopilot-in-the-loop.md)")
+    p.add_argument("--telemetry-rate", type=float, default=100.0, metavar="HZ",
+                   help="--autopilot: the LOCAL_POSITION_NED and ATTITUDE_QUATERNION rate "
+                        "asked for (default 100)")
     p.add_argument("--quiet", action="store_true")
     add_zenoh_arguments(p)
 
@@ -85,7 +92,12 @@ def main_ground(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 2
     scenario = load_scenario(args.scenario)
-    if args.link == "attitude":
+    if args.autopilot is not None:
+        why = _autopilot_refusal(args, scenario)
+        if why:
+            print(f"quadswarm ground: --autopilot {args.autopilot}: {why}", file=sys.stderr)
+            return 2
+    elif args.link == "attitude":
         if args.realtime:
             print("quadswarm ground: --link attitude is lockstep only (not with --realtime)",
                   file=sys.stderr)
@@ -111,7 +123,8 @@ def main_ground(args: argparse.Namespace) -> int:
                         startup_timeout_s=args.startup_timeout, spin_us=args.spin_us,
                         step_timeout_s=args.step_timeout,
                         max_extrapolation_s=args.max_extrapolation, link=args.link,
-                        attitude_lead=args.attitude_lead == "on")
+                        attitude_lead=args.attitude_lead == "on", autopilot=args.autopilot,
+                        telemetry_hz=args.telemetry_rate)
     try:
         summary = svc.run()
     except LinkError as exc:
@@ -125,6 +138,17 @@ def main_ground(args: argparse.Namespace) -> int:
         "scenario", "mode", "completed", "stop_reason", "min_separation_m",
         "final_position_error_m", "command_latency_us", "wall_time_s")}, default=str))
     return 0 if summary.get("completed") else 4
+
+
+def _autopilot_refusal(args: argparse.Namespace, scenario) -> str | None:
+    """Why ``--autopilot`` cannot fly this (None: it can); it implies ``--realtime``,
+    ``--link attitude`` and the flyable controller."""
+    if args.controller == "exact":
+        return "flies the flyable controller's stage 1 (not --controller exact)"
+    if not (math.isfinite(args.telemetry_rate) and 1.0 <= args.telemetry_rate <= 1000.0):
+        return f"--telemetry-rate {args.telemetry_rate}: need a number in 1..1000 Hz"
+    args.controller = "flyable"
+    return None
 
 
 __all__ = ["add_ground_arguments", "main_ground"]

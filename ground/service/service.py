@@ -60,6 +60,7 @@ import time
 from pathlib import Path
 
 from ground.service.agent import Agent, agent_link
+from ground.service.autopilot import AutopilotFlight
 from ground.service.bus import SwarmBus, ZenohOptions
 from ground.service.lockstep import STEP_TIMEOUT_S, Lockstep, StallError
 from ground.service.membership import Membership
@@ -113,9 +114,13 @@ class GroundService:
                  controller: str | None = None, startup_timeout_s: float = STARTUP_TIMEOUT_S,
                  spin_us: float = 0.0, step_timeout_s: float = STEP_TIMEOUT_S,
                  max_extrapolation_s: float = MAX_EXTRAPOLATION_S, link: str = "rotors",
-                 attitude_lead: bool = True) -> None:
-        if link == "attitude" and realtime:
+                 attitude_lead: bool = True, autopilot: str | None = None,
+                 telemetry_hz: float = 100.0) -> None:
+        if autopilot is not None:  # stock autopilots: real time, attitude setpoints
+            realtime, link = True, "attitude"
+        elif link == "attitude" and realtime:
             raise ValueError("--link attitude is lockstep only (not with --realtime)")
+        self.autopilot = autopilot
         self.scenario = scenario
         self.link = link
         self.attitude_lead = attitude_lead
@@ -157,6 +162,10 @@ class GroundService:
                                      duration_s=self.duration, spin_s=self.spin_s,
                                      step_timeout_s=step_timeout_s, link=link,
                                      attitude_lead=attitude_lead)
+        self.ap: AutopilotFlight | None = None
+        if autopilot is not None:
+            self.ap = AutopilotFlight(autopilot, self.agents, self.rt, scenario,
+                                      telemetry_hz=telemetry_hz, attitude_lead=attitude_lead)
         self.stop_reason: str | None = None
         self.stalled: str | None = None  # the watchdog's message when the lockstep stalled
         self.loop_wall = math.nan
@@ -177,11 +186,15 @@ class GroundService:
         gc.callbacks.append(self._gc)
         try:
             lock = self.lockstep
-            StartUp(self.agents, self.bus, self.all_ids, poll=self.poll,
-                    greet=self.send_heartbeats, stop_reason=lambda: self.stop_reason,
-                    timeout_s=self.startup_timeout, link=self.link,
-                    advance=self._advance, waiting=lock.missing if lock else None,
-                    prepare=lock.prepare if lock and self.link == "attitude" else None).run()
+            su = StartUp(self.agents, self.bus, self.all_ids, poll=self.poll,
+                         greet=self.send_heartbeats, stop_reason=lambda: self.stop_reason,
+                         timeout_s=self.startup_timeout, link=self.link,
+                         advance=self._advance, waiting=lock.missing if lock else None,
+                         prepare=lock.prepare if lock and self.link == "attitude" else None)
+            if self.ap is not None:
+                self.ap.start(su)
+            else:
+                su.run()
             if lock is not None:
                 if self.link == "attitude":  # prepared for step 0 during start-up
                     lock.t_progress = time.monotonic()
@@ -199,7 +212,10 @@ class GroundService:
             self.loop_wall = time.perf_counter() - t_loop
             # before the outputs (matplotlib's figures add ~50 MB): what flying cost
             self.peak_rss_flight_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-            finish_links(self.agents, self.poll)
+            if self.ap is not None:
+                self.ap.finish(self.poll)
+            else:
+                finish_links(self.agents, self.poll)
         except BaseException:
             self.records.abort_log()  # what was flown stays in log.csv.partial
             raise
@@ -255,9 +271,7 @@ class GroundService:
                 if self.realtime:
                     # Only the newest telemetry is worth a command; older queued steps are
                     # superseded (counted as skipped).
-                    odo = [m for m in msgs if m.get_type() == "ODOMETRY"]
-                    agent.stats.odometry_skipped += max(0, len(odo) - 1)
-                    msgs = [m for m in msgs if m.get_type() != "ODOMETRY"] + odo[-1:]
+                    msgs = _newest(msgs, agent, _TELEMETRY if self.ap else ("ODOMETRY",))
                 for m in msgs:
                     self._on_mavlink(agent, m)
         _arrived, departed = self.bus.membership_changes()
@@ -276,6 +290,14 @@ class GroundService:
 
     def _on_mavlink(self, agent: Agent, m) -> None:
         t = m.get_type()
+        if self.ap is not None:
+            if t in _TELEMETRY:
+                self.ap.on_message(agent, m)
+                return
+            if t == "ODOMETRY":
+                return  # not used with a stock autopilot (ours may still send it)
+            if t == "COMMAND_ACK":
+                self.ap.on_command_ack(agent, m)
         if t == "ODOMETRY":
             agent.stats.odometry_rx += 1
             if agent.take_odometry(m):
@@ -400,6 +422,8 @@ class GroundService:
         if self.link == "attitude":  # only then: the rotor link's summary keeps its keys
             process["link"] = "attitude"
             process["attitude_lead"] = self.attitude_lead
+        if self.ap is not None:
+            process["autopilot"] = self.ap.statistics()
         return self.records.summary(mode, wall_s, self.duration, self.agents, process)
 
     def rejected(self) -> dict:
@@ -419,6 +443,26 @@ class GroundService:
             out["neighbour_samples_out_of_step"] = self.rt.out_of_step_samples
             out["neighbour_extrapolation_max_s"] = self.rt.max_extrapolated_s
         return out
+
+
+#: a stock autopilot's telemetry (ground.service.autopilot)
+_TELEMETRY = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
+
+
+def _newest(msgs: list, agent: Agent, kinds: tuple[str, ...]) -> list:
+    """``msgs`` with only the last message of each telemetry kind (the older ones counted
+    as skipped)."""
+    last: dict[str, object] = {}
+    rest = []
+    for m in msgs:
+        t = m.get_type()
+        if t in kinds:
+            if t in last:
+                agent.stats.odometry_skipped += 1
+            last[t] = m
+        else:
+            rest.append(m)
+    return rest + [last[k] for k in kinds if k in last]
 
 
 __all__ = ["GroundService", "HEARTBEAT_S"]

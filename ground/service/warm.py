@@ -42,6 +42,7 @@ def warm_kernels(scenario, controller: str, references: LocalReferences, instanc
     jerk = c.pass_jerk(p, v, q, w, acc, none, none, none, eta_d, psi_d)
     rotors, _sat = c.command(p, v, q, w, acc, jerk, none, none, none, none, eta_d, psi_d)
     normalised_controls(rotors[None, :], np.ones(1), np.zeros(1, dtype=bool))
+    c.setpoint(p, v, q, w, acc, jerk, none, none, none, none, eta_d, psi_d, np.ones(3))
 
 
 def warm_records_kernels(model: SwarmModel) -> None:
