@@ -40,12 +40,9 @@ from ground.ops.launcher import Launcher
 from ground.ops.secrets import DEPLOYMENT_SECRETS
 from sitl.pytest_plugin import free_base_port
 
-#: opt-in for now (issue 16 is open): about 9 minutes with a warm image cache on this
-#: machine, 15 cold, and the real-time case has an open defect (docs/deployment.md)
-E2E_ENV = "QUADSWARM_DOCKER_E2E"
-pytestmark = [pytest.mark.system, pytest.mark.slow,
-              pytest.mark.skipif(os.environ.get(E2E_ENV) != "1",
-                                 reason=f"the Docker end-to-end run is opt-in: {E2E_ENV}=1")]
+#: run by .ci/run on every clean clone: ~10 minutes cold on this 2-core machine (debootstrap
+#: base image and offline build ~5.5 min, the two flights ~4 min), ~5 with the engine's cache
+pytestmark = [pytest.mark.system, pytest.mark.slow]
 
 #: simulated seconds of the lockstep comparison: the paper's closest approach is at 50.6 s
 LOCKSTEP_S = 60.0
@@ -190,10 +187,6 @@ def test_compose_swarm_lockstep_equals_quadswarm_run(docker_swarm, tmp_path: Pat
     assert s["min_separation_pair"] == h["min_separation_pair"]
 
 
-@pytest.mark.xfail(reason="open (2026-12-16): in real time the compose airframes run from "
-                   "container start, 20-40 s before the health-gated ground; the ground then "
-                   "sent only ~27 commands per link in 15 s and an airframe reported "
-                   "QS_FS_COUNT=1 (failsafe), though the summary says completed", strict=False)
 def test_compose_swarm_realtime(docker_swarm) -> None:
     r = _fly(docker_swarm, "realtime", {"QUADSWARM_REALTIME": "1",
                                         "QUADSWARM_DURATION": f"{REALTIME_S:g}"})
