@@ -1,10 +1,12 @@
 """Fixed-step swarm runs (what the SITL does): RK4 physics at ``physics_rate_hz`` with
 rotor thrusts held between controller updates at ``control_rate_hz``.
 
-The exact and flyable controllers run in one compiled kernel (:func:`fixed_step_chunk`)
-about a second of simulated time per call; a Python controller (a callable) runs in a
-Python loop around the same physics step and the same statistics
-(:mod:`ground.sim.metrics`).
+The exact and flyable controllers run in one compiled kernel (:func:`fixed_step_block`)
+with everything a control step does: the references (:mod:`ground.sim.reference_kernel`),
+the controller, the rotor commands held over the physics sub-steps, the statistics and the
+log rows (:mod:`ground.sim.log_kernel`), about 16 s of simulated time per call. A Python
+controller (a callable) runs in a Python loop around the same physics step and the same
+statistics (:mod:`ground.sim.metrics`).
 
 ``link="attitude"`` (docs/attitude-link.md) flies the swarm the way ``quadswarm run --link
 attitude`` does: each control step the flyable controller's stage 1 gives every aircraft's
@@ -12,7 +14,8 @@ attitude setpoint (alpha_q, normalised thrust, yaw-rate feed-forward), rounded a
 as SET_ATTITUDE_TARGET is on the wire, and the vehicle's onboard autopilot
 (``sitl.autopilot.autopilot_step``, AP_ATTITUDE, its default gains, one integrator state
 per aircraft reset at t = 0) turns it into rotor thrusts on the step's true state
-(:func:`fixed_step_chunk_attitude`). ``link="rotors"`` (default) is the rotor-thrust link.
+(:func:`fixed_step_block` with ``attitude``). ``link="rotors"`` (default) is the
+rotor-thrust link.
 """
 
 from __future__ import annotations
@@ -20,7 +23,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -47,6 +49,7 @@ from ground.control.swarm import (
 )
 from ground.output.log import log_columns
 from ground.scenario.checks import run_duration_s
+from ground.sim.log_kernel import log_row_into, row_size
 from ground.sim.metrics import (
     ST_CRASH,
     body_rate_norms,
@@ -57,7 +60,9 @@ from ground.sim.metrics import (
     switch_steps,
 )
 from ground.sim.model import Diagnostics, Physics, SimResult, SwarmModel, swarm_references
+from ground.sim.physics import rk4_steps
 from ground.sim.progress import Progress
+from ground.sim.reference_kernel import compile_reference, reference_table
 from sitl.autopilot import (
     AP_ATTITUDE,
     PHYS_SIZE,
@@ -84,112 +89,36 @@ LINKS = ("rotors", "attitude")
 ALLOCATION_FLAGS = SAT_COLLECTIVE | SAT_ROLL_PITCH | SAT_YAW | SAT_CLAMP
 
 
-class ChunkLog(NamedTuple):
-    """What :func:`fixed_step_chunk` records: every ``out_every``-th step's state and
-    controller diagnostics (the log rows), and V2 of every step."""
-
-    X: np.ndarray  # (n_out, N, 13)
-    S1: np.ndarray  # (n_out, N, S1_SIZE)
-    ROT: np.ndarray  # (n_out, N, 4) applied rotor thrusts
-    DIAG: np.ndarray  # (n_out, N, DIAG_SIZE)
-    SAT: np.ndarray  # (n_out, N) int64
-    V2: np.ndarray  # (M,)
-
-
-def _chunk_log(m_steps: int, out_every: int, n: int) -> ChunkLog:
-    n_out = (m_steps + out_every - 1) // out_every
-    return ChunkLog(np.empty((n_out, n, STATE_SIZE)), np.empty((n_out, n, S1_SIZE)),
-                    np.empty((n_out, n, 4)), np.empty((n_out, n, DIAG_SIZE)),
-                    np.zeros((n_out, n), dtype=np.int64), np.empty(m_steps))
-
-
 @njit(**_JIT)
-def fixed_step_chunk(
-    X: np.ndarray, motor: np.ndarray, frozen: np.ndarray, t0: float, dt_ctrl: float,
-    ratio: int, centre: np.ndarray, yaw: np.ndarray, offsets: np.ndarray,
-    cp: ControlParams, ph: Physics, out_every: int, log: ChunkLog,
-    stats: np.ndarray, sep: np.ndarray,
+def fixed_step_block(
+    X: np.ndarray, motor: np.ndarray, frozen: np.ndarray, k0: int, rate_hz: float,
+    chunk: int, ratio: int, centre: np.ndarray, yaw: np.ndarray, offsets: np.ndarray,
+    cp: ControlParams, ph: Physics, attitude: bool, G: np.ndarray, INTEG: np.ndarray,
+    PHYS: np.ndarray, LEAD: np.ndarray, out_every: int, rows: np.ndarray,
+    step_V2: np.ndarray, stats: np.ndarray, sep: np.ndarray,
 ) -> int:
-    """Advance the swarm over M = len(centre) control steps in machine code.
+    """Advance the swarm over the control steps K = k0 .. k0 + M - 1 (M = len(centre)) in
+    machine code: references, controller, held rotor commands, physics, statistics, log.
 
-    Step k: controller ``cp`` at t0 + k dt_ctrl on the current state, commands clamped to
-    the rotor range and held over ``ratio`` RK4 physics steps; ground contact freezes an
-    aircraft. centre (M,5,3) and yaw (M,3) are the reference derivatives at the control
-    times. Every ``out_every``-th step (from step 0) is recorded in ``log``; every step is
-    folded into the per-aircraft ``stats`` (:func:`ground.sim.metrics.fold_step`, plus the
-    crash time) and the smallest pairwise distance ``sep`` = [d, i, j, t]. Lagged motors
-    start at the first command (t0 = 0). Returns -1, or the step index after which the
-    state became non-finite.
+    Step K: the controller ``cp`` on the current state with the reference jets centre[K -
+    k0] (5, 3) and yaw[K - k0] (3,) at K / rate_hz; commands clamped to the rotor range and
+    held over ``ratio`` RK4 physics steps (:func:`ground.sim.physics.rk4_steps`, (1)-(3)); ground
+    contact freezes an aircraft. With ``attitude`` (the attitude link, module docstring)
+    stage 1 (flyable parameters ``cp``) gives each aircraft's attitude setpoint, rounded for
+    the wire (:func:`ground.control.swarm.wire_setpoint`), and the onboard autopilot (gains
+    ``G``, integrator rows ``INTEG`` (N, INTEG_SIZE) in/out, ``PHYS`` (N, PHYS_SIZE),
+    attitude leads ``LEAD`` (N, 3), :func:`attitude_lead`) computes the rotor thrusts from
+    the step's state; its SAT statistics and log column hold the allocation's SAT_* flags.
+
+    V2 (60) of step K goes to step_V2[K]; every ``out_every``-th step's log row (with the
+    a{k}_sat and a{k}_guard columns) to rows[K // out_every]; every step is folded into the
+    per-aircraft ``stats`` (:func:`ground.sim.metrics.fold_step`, plus the crash time) and
+    the smallest pairwise distance ``sep`` = [d, i, j, t]. The statistics' clock is the one
+    the run has always had, t0 + k / rate_hz counted from the start of each ``chunk`` of
+    steps (t0 = its first step's K / rate_hz), so results do not depend on how the run is
+    split into calls. Lagged motors start at the first command (K = 0). Returns -1, or the
+    K after which the state became non-finite.
     """
-    n = X.shape[0]
-    m_steps = centre.shape[0]
-    S1 = np.empty((n, S1_SIZE))
-    ROT = np.empty((n, 4))
-    DIAG = np.empty((n, DIAG_SIZE))
-    SAT = np.zeros(n, dtype=np.int64)
-    applied = np.empty((n, 4))
-    rows = np.arange(n)
-    dt = dt_ctrl / ratio
-    for k in range(m_steps):
-        t = t0 + k * dt_ctrl
-        eta_d, psi_d = swarm_references(centre[k], offsets, yaw[k])
-        swarm_control(X, eta_d, psi_d, cp, S1, ROT, DIAG, SAT)
-        for i in range(n):
-            for c in range(4):
-                v = ROT[i, c]
-                if frozen[i]:
-                    v = 0.0
-                ROT[i, c] = min(ph.rotor_hi[i], max(ph.rotor_lo[i], v))
-        log.V2[k] = lyapunov_V2(S1, DIAG)
-        if k == 0 and t0 == 0.0:
-            for i in range(n):
-                motor[i] = ROT[i]
-        for i in range(n):
-            for c in range(4):
-                applied[i, c] = ROT[i, c] if ph.tau_m[i] <= 0.0 else motor[i, c]
-        fold_separation(sep, t, X)
-        fold_step(stats, rows, t, body_rate_norms(X), applied, SAT, S1[:, S1_GUARD],
-                  S1[:, S1_ACTIVE], S1[:, S1_CHI_MIN], DIAG[:, D_ATT_ERR])
-        if k % out_every == 0:
-            j = k // out_every
-            log.X[j] = X
-            log.S1[j] = S1
-            log.ROT[j] = applied
-            log.DIAG[j] = DIAG
-            log.SAT[j] = SAT
-        for _ in range(ratio):
-            X_new, motor_new = rk4_step(X, motor, ROT, dt, ph.mass, ph.J, ph.Jinv, ph.L, ph.E,
-                                        ph.tau_m, ph.g, frozen)
-            X[:] = X_new
-            motor[:] = motor_new
-        for i in range(n):
-            if not frozen[i] and X[i, Z] <= 0.0:
-                frozen[i] = True
-                X[i, Z] = 0.0
-                X[i, VEL] = 0.0
-                X[i, RATE] = 0.0
-                stats[i, ST_CRASH] = t + dt_ctrl
-            for c in range(STATE_SIZE):
-                if not math.isfinite(X[i, c]):
-                    return k
-    return -1
-
-
-@njit(**_JIT)
-def fixed_step_chunk_attitude(
-    X: np.ndarray, motor: np.ndarray, frozen: np.ndarray, t0: float, dt_ctrl: float,
-    ratio: int, centre: np.ndarray, yaw: np.ndarray, offsets: np.ndarray,
-    cp: ControlParams, ph: Physics, G: np.ndarray, INTEG: np.ndarray, PHYS: np.ndarray,
-    LEAD: np.ndarray, out_every: int, log: ChunkLog, stats: np.ndarray, sep: np.ndarray,
-) -> int:
-    """:func:`fixed_step_chunk` with the attitude link: step k's stage 1 (flyable
-    parameters ``cp``) gives each aircraft's attitude setpoint, rounded for the wire
-    (:func:`ground.control.swarm.wire_setpoint`); the onboard autopilot (gains ``G``,
-    integrator rows ``INTEG`` (N, INTEG_SIZE) in/out, ``PHYS`` (N, PHYS_SIZE); attitude
-    leads ``LEAD`` (N, 3), :func:`attitude_lead`) computes the
-    rotor thrusts from the step's state, held over ``ratio`` physics steps as the vehicle
-    holds them. The SAT statistics and log column hold the allocation's SAT_* flags of the
-    autopilot (its rate-limit and setpoint flags are not rotor saturation)."""
     n = X.shape[0]
     m_steps = centre.shape[0]
     S1 = np.empty((n, S1_SIZE))
@@ -201,48 +130,53 @@ def fixed_step_chunk_attitude(
     sp = np.full(SP_SIZE, np.nan)
     rot = np.empty(4)
     applied = np.empty((n, 4))
-    rows = np.arange(n)
+    buf = np.empty((9, STATE_SIZE))
+    mbuf = np.empty((9, 4))
+    rows_n = np.arange(n)
+    dt_ctrl = 1.0 / rate_hz
     dt = dt_ctrl / ratio
-    for k in range(m_steps):
-        t = t0 + k * dt_ctrl
-        eta_d, psi_d = swarm_references(centre[k], offsets, yaw[k])
-        swarm_attitude(X, eta_d, psi_d, cp, LEAD, S1, AT, DIAG)
+    for j in range(m_steps):
+        K = k0 + j
+        c0 = (K // chunk) * chunk
+        t = c0 / rate_hz + (K - c0) * dt_ctrl
+        eta_d, psi_d = swarm_references(centre[j], offsets, yaw[j])
+        if attitude:
+            swarm_attitude(X, eta_d, psi_d, cp, LEAD, S1, AT, DIAG)
+            for i in range(n):
+                wire_setpoint(AT[i], AW)
+                for c in range(4):
+                    sp[SP_Q + c] = AW[AT_Q + c]
+                sp[SP_THRUST] = AW[AT_THRUST]
+                sp[SP_YAWRATE] = AW[AT_YAWRATE]
+                flags = autopilot_step(X[i], AP_ATTITUDE, sp, G, INTEG[i], dt_ctrl, PHYS[i],
+                                       ph.J[i], rot)
+                SAT[i] = flags & ALLOCATION_FLAGS  # rotor saturation, as the rotor link
+                for c in range(4):
+                    ROT[i, c] = rot[c]
+        else:
+            swarm_control(X, eta_d, psi_d, cp, S1, ROT, DIAG, SAT)
         for i in range(n):
-            wire_setpoint(AT[i], AW)
             for c in range(4):
-                sp[SP_Q + c] = AW[AT_Q + c]
-            sp[SP_THRUST] = AW[AT_THRUST]
-            sp[SP_YAWRATE] = AW[AT_YAWRATE]
-            flags = autopilot_step(X[i], AP_ATTITUDE, sp, G, INTEG[i], dt_ctrl, PHYS[i],
-                                   ph.J[i], rot)
-            SAT[i] = flags & ALLOCATION_FLAGS  # rotor saturation, as the rotor link counts
-            for c in range(4):
-                v = rot[c]
+                v = ROT[i, c]
                 if frozen[i]:
                     v = 0.0
                 ROT[i, c] = min(ph.rotor_hi[i], max(ph.rotor_lo[i], v))
-        log.V2[k] = lyapunov_V2(S1, DIAG)
-        if k == 0 and t0 == 0.0:
+        step_V2[K] = lyapunov_V2(S1, DIAG)
+        if K == 0:
             for i in range(n):
                 motor[i] = ROT[i]
         for i in range(n):
             for c in range(4):
                 applied[i, c] = ROT[i, c] if ph.tau_m[i] <= 0.0 else motor[i, c]
         fold_separation(sep, t, X)
-        fold_step(stats, rows, t, body_rate_norms(X), applied, SAT, S1[:, S1_GUARD],
+        fold_step(stats, rows_n, t, body_rate_norms(X), applied, SAT, S1[:, S1_GUARD],
                   S1[:, S1_ACTIVE], S1[:, S1_CHI_MIN], DIAG[:, D_ATT_ERR])
-        if k % out_every == 0:
-            j = k // out_every
-            log.X[j] = X
-            log.S1[j] = S1
-            log.ROT[j] = applied
-            log.DIAG[j] = DIAG
-            log.SAT[j] = SAT
-        for _ in range(ratio):
-            X_new, motor_new = rk4_step(X, motor, ROT, dt, ph.mass, ph.J, ph.Jinv, ph.L, ph.E,
-                                        ph.tau_m, ph.g, frozen)
-            X[:] = X_new
-            motor[:] = motor_new
+        if K % out_every == 0:
+            log_row_into(K / rate_hz, X, S1, applied, DIAG, centre[j, 0], offsets,
+                         yaw[j, 0], SAT, True, rows[K // out_every])
+        # ratio rk4_step calls, bit for bit, without their temporaries
+        rk4_steps(X, motor, ROT, dt, ratio, ph.mass, ph.J, ph.Jinv, ph.L, ph.E, ph.tau_m,
+                  ph.g, frozen, buf, mbuf)
         for i in range(n):
             if not frozen[i] and X[i, Z] <= 0.0:
                 frozen[i] = True
@@ -252,7 +186,7 @@ def fixed_step_chunk_attitude(
                 stats[i, ST_CRASH] = t + dt_ctrl
             for c in range(STATE_SIZE):
                 if not math.isfinite(X[i, c]):
-                    return k
+                    return K
     return -1
 
 
@@ -361,29 +295,28 @@ def run_fixed_step(
                 autopilot_gains, dtype=float)
             onboard = (G, np.array([new_state() for _ in range(n)]),
                        autopilot_physics(model, cp), np.tile(attitude_lead(G, lead), (n, 1)))
-        _run_compiled(model, cp, X, motor, frozen, n_ctrl, ratio, out_every, stats, sep,
-                      rows, step_t, step_V2, bar, onboard)
+        R, st, sv = _run_compiled(model, cp, X, motor, frozen, n_ctrl, ratio, out_every,
+                                  stats, sep, bar, onboard)
     else:
         _run_python(model, controller, X, motor, frozen, n_ctrl, ratio, out_every, stats,
                     sep, rows, step_t, step_V2, bar)
+        R, st, sv = np.array(rows), np.array(step_t), np.array(step_V2)
     bar.close()
     wall = time.perf_counter() - wall0
-    st = np.array(step_t)
     crossing = switch_steps(st, model.reference.breakpoints)
     down = np.nonzero(np.isfinite(stats[:, ST_CRASH]))[0]
     crash = ({"time_s": float(stats[down, ST_CRASH].min()),
               "aircraft": [int(i) + 1 for i in down]} if len(down) else None)
     summary = run_summary(
-        model, "fixed-step", np.array(rows), cols, wall, T, stats, step_t=st,
-        step_V2=np.array(step_V2), jumps=crossing, controller=name, crash=crash,
+        model, "fixed-step", R, cols, wall, T, stats, step_t=st,
+        step_V2=sv, jumps=crossing, controller=name, crash=crash,
         physics_rate_hz=scenario.physics_rate_hz, control_rate_hz=scenario.control_rate_hz,
         integrator={"method": "RK4", "step_s": 1.0 / scenario.physics_rate_hz},
         sep=(float(sep[0]), int(sep[1]), int(sep[2]), float(sep[3])))
     if link == "attitude":  # only then: the rotor link's summary stays byte for byte
         summary["link"] = "attitude"
         summary["attitude_lead"] = bool(lead)
-    return SimResult(scenario.name, "fixed-step", cols, np.array(rows), summary,
-                     np.array(step_t), np.array(step_V2))
+    return SimResult(scenario.name, "fixed-step", cols, R, summary, st, sv)
 
 
 def attitude_link_refusal(scenario, controller=None) -> str | None:
@@ -398,43 +331,52 @@ def attitude_link_refusal(scenario, controller=None) -> str | None:
     return None
 
 
+#: control steps per compiled call (a multiple of every chunk): the progress bar's grain
+BLOCK_STEPS = 4096
+
+
 def _run_compiled(model: SwarmModel, cp: ControlParams, X, motor, frozen, n_ctrl: int,
-                  ratio: int, out_every: int, stats, sep, rows, step_t, step_V2, bar,
-                  onboard: tuple | None = None) -> None:
-    """The exact or flyable controller: :func:`fixed_step_chunk` about 1 s at a time;
-    ``onboard`` (G, INTEG, PHYS, LEAD): the attitude link (:func:`fixed_step_chunk_attitude`)."""
+                  ratio: int, out_every: int, stats, sep, bar,
+                  onboard: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The exact or flyable controller: :func:`fixed_step_block` over blocks of about
+    :data:`BLOCK_STEPS` steps (references from :func:`reference_table`, or from the Python
+    objects for a trajectory class it does not know); ``onboard`` (G, INTEG, PHYS, LEAD): the
+    attitude link. Returns the log rows, the step times and V2 of every step."""
     sc = model.scenario
     n = model.n
-    offsets = np.ascontiguousarray(model.reference.offsets_m, dtype=float)
+    rate = float(sc.control_rate_hz)
     ref = model.reference
-    chunk = out_every * max(1, int(round(sc.output_rate_hz)))  # ~1 s per call
+    offsets = np.ascontiguousarray(ref.offsets_m, dtype=float)
+    cr = compile_reference(ref)
+    # the statistics' clock restarts every chunk of steps (fixed_step_block); ~1 s
+    chunk = out_every * max(1, int(round(sc.output_rate_hz)))
+    block = max(1, BLOCK_STEPS // chunk) * chunk
+    rows = np.zeros((n_ctrl // out_every + 1, row_size(n, True)))
+    step_V2 = np.empty(n_ctrl + 1)
+    step_t = np.arange(n_ctrl + 1) / rate
+    if onboard is None:
+        attitude = False
+        G, INTEG, PHYS, LEAD = np.zeros(1), np.zeros((n, 1)), np.zeros((n, 1)), np.zeros((n, 3))
+    else:
+        attitude = True
+        G, INTEG, PHYS, LEAD = onboard
     k = 0
     while k <= n_ctrl:
-        m_steps = min(chunk, n_ctrl + 1 - k)
-        ts = (k + np.arange(m_steps)) / sc.control_rate_hz
-        centre = np.array([ref.centre.derivatives(t) for t in ts])
-        yaw = np.array([ref.yaw.derivatives(t) for t in ts])
-        log = _chunk_log(m_steps, out_every, n)
-        if onboard is None:
-            bad = fixed_step_chunk(X, motor, frozen, float(ts[0]), 1.0 / sc.control_rate_hz,
-                                   ratio, centre, yaw, offsets, cp, model.physics, out_every,
-                                   log, stats, sep)
+        m_steps = min(block, n_ctrl + 1 - k)
+        if cr is not None:
+            centre, yaw = reference_table(cr, k, m_steps, rate)
         else:
-            G, INTEG, PHYS, LEAD = onboard
-            bad = fixed_step_chunk_attitude(
-                X, motor, frozen, float(ts[0]), 1.0 / sc.control_rate_hz, ratio, centre, yaw,
-                offsets, cp, model.physics, G, INTEG, PHYS, LEAD, out_every, log, stats, sep)
-        for j in range(log.X.shape[0]):
-            rows.append(model.log_row(
-                float(ts[j * out_every]), log.X[j],
-                Diagnostics(log.S1[j], log.ROT[j], log.DIAG[j]),
-                extra=np.stack([log.SAT[j], log.S1[j, :, S1_GUARD]], axis=1)))
-        step_t.extend(ts.tolist())
-        step_V2.extend(log.V2.tolist())
+            ts = step_t[k:k + m_steps]
+            centre = np.array([ref.centre.derivatives(t) for t in ts])
+            yaw = np.array([ref.yaw.derivatives(t) for t in ts])
+        bad = fixed_step_block(X, motor, frozen, k, rate, chunk, ratio, centre, yaw, offsets,
+                               cp, model.physics, attitude, G, INTEG, PHYS, LEAD, out_every,
+                               rows, step_V2, stats, sep)
         if bad >= 0:
-            raise RuntimeError(f"fixed-step state became non-finite at t={ts[bad]:.4f} s")
+            raise RuntimeError(f"fixed-step state became non-finite at t={step_t[bad]:.4f} s")
         k += m_steps
-        bar.update(float(ts[-1]))
+        bar.update(float(step_t[k - 1]))
+    return rows, step_t, step_V2
 
 
 def _run_python(model: SwarmModel, ctrl: Callable, X, motor, frozen, n_ctrl: int, ratio: int,
