@@ -21,6 +21,7 @@ from ground.scenario.loader import load_scenario, with_overrides
 from ground.scenario.references import SwarmReference
 from ground.scenario.trajectories import Helix, Hold, Line, Piecewise, Trajectory, Waypoints
 from ground.scenario.yaw import ConstantYaw, LinearYaw, SinusoidYaw
+from ground.sim.exact import run_exact
 from ground.sim.fixed_step import FlyableController, run_fixed_step
 from ground.sim.log_kernel import log_row_into, row_size
 from ground.sim.model import Diagnostics, SwarmModel
@@ -220,3 +221,57 @@ def test_paper_flyable_run_keeps_its_stored_numbers():
     att = run_fixed_step(load_scenario("paper"), duration_s=1.0, progress=False,
                          link="attitude")
     assert _last_row_hex(att, ATTITUDE_ROW_AT_1S) == ATTITUDE_ROW_AT_1S
+
+
+# -- the exact run: the compiled integrator against scipy's solvers --------------------------
+def _same_run(a, b) -> None:
+    assert _same(a.rows, b.rows)
+    assert _same(a.step_times, b.step_times) and _same(a.step_V2, b.step_V2)
+    drop = {"wall_time_s", "real_time_factor"}
+    assert ({k: v for k, v in a.summary.items() if k not in drop}
+            == {k: v for k, v in b.summary.items() if k not in drop})
+
+
+@pytest.mark.parametrize("method,duration", [("RK45", 0.2), ("RK23", 0.05), ("DOP853", 0.2)])
+def test_compiled_exact_run_is_scipys_bit_for_bit(method, duration):
+    """Every accepted step, every record and every dense-output row of the paper's
+    stiff start (repulsion active, body rates of hundreds of rad/s)."""
+    s = load_scenario("paper")
+    compiled = run_exact(s, duration_s=duration, method=method, progress=False)
+    scipy_ = run_exact(s, duration_s=duration, method=method, progress=False, engine="scipy")
+    assert compiled.summary["integrator"]["steps"] > 20
+    _same_run(compiled, scipy_)
+
+
+def test_compiled_exact_run_through_a_switch_and_a_moving_yaw():
+    """A reference switch inside the run (the integration restarts on the later piece with
+    right-hand derivatives), a warped helix and a sinusoidal yaw; rows streamed to on_row."""
+    s = load_scenario("paper")
+    top = np.array([0.0, 0.0, 50.0])
+    ref = SwarmReference(Piecewise([
+        (0.0, Hold(top)), (0.13, Helix(top + [0.0, -25.0, 0.0], 25.0, -0.05, np.pi / 2, 0.5,
+                                       0.13, 0.05))]),
+        s.reference.offsets_m, SinusoidYaw(0.3, 0.5, 0.2))
+    s = with_overrides(s, reference=ref)
+    got: list[np.ndarray] = []
+    compiled = run_exact(s, duration_s=0.25, method="DOP853", progress=False, on_row=got.append)
+    scipy_ = run_exact(s, duration_s=0.25, method="DOP853", progress=False, engine="scipy")
+    _same_run(compiled, scipy_)
+    assert compiled.summary["switch_times_s"] == [0.13]
+    assert _same(np.array(got), compiled.rows)
+
+
+def test_an_unknown_reference_class_runs_exact_on_scipy():
+    class Still(Trajectory):
+        def derivatives(self, t: float) -> np.ndarray:
+            d = np.zeros((5, 3))
+            d[0] = [0.0, 0.0, 50.0]
+            return d
+
+    s = load_scenario("paper")
+    ref = s.reference
+    known = run_exact(with_overrides(s, reference=SwarmReference(
+        Hold([0.0, 0.0, 50.0]), ref.offsets_m, ref.yaw)), duration_s=0.05, progress=False)
+    unknown = run_exact(with_overrides(s, reference=SwarmReference(
+        Still(), ref.offsets_m, ref.yaw)), duration_s=0.05, progress=False)
+    _same_run(known, unknown)
