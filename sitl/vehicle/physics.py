@@ -2,7 +2,9 @@
 
 One aircraft as a one-row swarm of ``sitl.model.dynamics.rk4_step`` (rotor thrusts held
 over each physics step), with the physical parameters packed into the few arrays the
-kernel takes. Pure math: no I/O.
+kernel takes. :func:`advance_rows` steps several bodies (rows of shared arrays, see
+:meth:`Body.bind_rows`) in one call with the same arithmetic per row, for a process that
+hosts several vehicles (``sitl.vehicle.host``). Pure math: no I/O.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from sitl.model.dynamics import hover_thrust_n, rk4_step
-from sitl.model.state import QUAT, QUAT0, RATE, RATE0, VEL, VEL0, Z
+from sitl.model.state import QUAT, QUAT0, RATE, RATE0, STATE_SIZE, VEL, VEL0, Z
 from sitl.vehicle.config import AirframeConfig, default
 
 #: a state or rotor thrust this large (or NaN, infinite) has diverged: a crash. Far beyond
@@ -93,6 +95,93 @@ def advance(X, motor, cmd, P, frozen, landed, nsub):
     return event
 
 
+@njit(cache=True)
+def advance_rows(X, motor, cmd, P, frozen, landed, rows, nsub, events):
+    """:func:`advance` of the bodies in ``rows`` of the stacked arrays (``X`` (n, 13),
+    ``motor`` / ``cmd`` (n, 4), ``P`` (n, P_SIZE), ``frozen`` / ``landed`` (n,)), all with
+    the same ``dt`` = P[r, 0], ``g`` = P[r, 1] and ``nsub``, in one call; ``events[j]`` gets
+    what :func:`advance` would return for row ``rows[j]``.
+
+    Every row goes through the very operations :func:`advance` applies to a one-row swarm
+    (``rk4_step`` is row by row: no value of one row enters another's arithmetic), so the
+    results are bit for bit those of one :func:`advance` per row: a row that crashes (or
+    diverges) in a sub-step keeps what :func:`advance` would leave and takes no further
+    sub-step."""
+    n = rows.shape[0]
+    Xg = np.empty((n, X.shape[1]))
+    Mg = np.empty((n, 4))
+    Cg = np.empty((n, 4))
+    fz = np.empty(n, dtype=np.bool_)
+    ld = np.empty(n, dtype=np.bool_)
+    mass = np.empty(n)
+    L = np.empty(n)
+    E = np.empty(n)
+    tau = np.empty(n)
+    J = np.empty((n, 3, 3))
+    Jinv = np.empty((n, 3, 3))
+    for j in range(n):
+        r = rows[j]
+        Xg[j, :] = X[r, :]
+        Mg[j, :] = motor[r, :]
+        Cg[j, :] = cmd[r, :]
+        fz[j] = frozen[r]
+        ld[j] = landed[r]
+        mass[j] = P[r, 2]
+        L[j] = P[r, 3]
+        E[j] = P[r, 4]
+        tau[j] = P[r, 5]
+        J[j] = P[r, 6:15].reshape((3, 3))
+        Jinv[j] = P[r, 15:24].reshape((3, 3))
+    dt, g = P[rows[0], 0], P[rows[0], 1]
+    done = np.zeros(n, dtype=np.bool_)
+    ev = np.zeros(n, dtype=np.int64)  # FLYING
+    for _ in range(nsub):
+        Xn, Mn = rk4_step(Xg, Mg, Cg, dt, mass, J, Jinv, L, E, tau, g, fz)
+        for j in range(n):
+            if done[j]:
+                continue
+            bad = False
+            for i in range(Xn.shape[1]):
+                if not abs(Xn[j, i]) < STATE_LIMIT:  # also true for NaN
+                    bad = True
+                    break
+            for i in range(4):
+                if not abs(Mn[j, i]) < STATE_LIMIT:
+                    bad = True
+            if bad:
+                fz[j] = True
+                done[j] = True
+                ev[j] = NONFINITE
+                continue
+            if ld[j]:
+                if Xn[j, Z] <= 0.0:
+                    Xn[j, :] = Xg[j, :]
+                    _rest(Xn[j], False)
+                else:
+                    ld[j] = False
+                    ev[j] = LIFTOFF
+            Xg[j, :] = Xn[j, :]
+            Mg[j, :] = Mn[j, :]
+            if not fz[j] and not ld[j] and Xg[j, Z] <= 0.0:
+                x = Xg[j]
+                cos_tilt = 1.0 - 2.0 * (x[QUAT0 + 1] ** 2 + x[QUAT0 + 2] ** 2)
+                if x[VEL0 + 2] >= -P[rows[j], 24] and cos_tilt >= P[rows[j], 25]:
+                    ld[j] = True
+                    _rest(x, True)
+                    ev[j] = TOUCHDOWN
+                else:
+                    fz[j] = True
+                    done[j] = True
+                    ev[j] = GROUND_CONTACT
+    for j in range(n):
+        r = rows[j]
+        X[r, :] = Xg[j, :]
+        motor[r, :] = Mg[j, :]
+        frozen[r] = fz[j]
+        landed[r] = ld[j]
+        events[j] = ev[j]
+
+
 class Body:
     """State (``X``, sitl.model.state layout), rotor thrusts and physical parameters of one
     aircraft, as ``(1, ...)`` arrays for :func:`advance`. After changing a parameter call
@@ -135,6 +224,16 @@ class Body:
         """Compile (or load from numba's cache) :func:`advance` on copies of the state."""
         advance(self.X.copy(), self.motor.copy(), self.cmd.copy(), self.pack(),
                 self.frozen.copy(), self.landed.copy(), 0)
+
+    def bind_rows(self, rows: BodyRows, i: int) -> None:
+        """Move the state into row ``i`` of ``rows`` (the host's stacked arrays): ``X``,
+        ``motor``, ``cmd``, ``frozen`` and ``landed`` become one-row views of it, so every
+        user of the body (streams, commander, parameters) reads and writes the same memory
+        that :func:`advance_rows` steps. Values are copied, unchanged."""
+        for name in ("X", "motor", "cmd", "frozen", "landed"):
+            store = getattr(rows, name)
+            store[i] = getattr(self, name)[0]
+            setattr(self, name, store[i:i + 1])
 
     def advance(self, nsub: int) -> int:
         """``nsub`` physics steps: what :func:`advance` returns."""
@@ -191,5 +290,26 @@ class Body:
         return 2 * (x * z - w * y) * g, 2 * (y * z + w * x) * g, (w * w - x * x - y * y + z * z) * g
 
 
-__all__ = ["Body", "advance", "STATE_LIMIT", "FLYING", "GROUND_CONTACT", "NONFINITE",
-           "TOUCHDOWN", "LIFTOFF", "P_SIZE"]
+class BodyRows:
+    """The stacked state of ``n`` bodies (rows) for :func:`advance_rows`: each
+    :class:`Body` bound to a row (:meth:`Body.bind_rows`) keeps one-row views of it."""
+
+    def __init__(self, n: int) -> None:
+        self.X = np.zeros((n, STATE_SIZE))
+        self.motor = np.zeros((n, 4))
+        self.cmd = np.zeros((n, 4))
+        self.frozen = np.zeros(n, dtype=np.bool_)
+        self.landed = np.zeros(n, dtype=np.bool_)
+        self.P = np.zeros((n, P_SIZE))
+
+
+def compile_rows() -> None:
+    """Compile (or load from numba's cache) :func:`advance_rows` on a throw-away row."""
+    rows = BodyRows(1)
+    rows.X[0, 6] = 1.0
+    advance_rows(rows.X, rows.motor, rows.cmd, rows.P, rows.frozen, rows.landed,
+                 np.zeros(1, dtype=np.int64), 0, np.zeros(1, dtype=np.int64))
+
+
+__all__ = ["Body", "BodyRows", "advance", "advance_rows", "compile_rows", "STATE_LIMIT",
+           "FLYING", "GROUND_CONTACT", "NONFINITE", "TOUCHDOWN", "LIFTOFF", "P_SIZE"]

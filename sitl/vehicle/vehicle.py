@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 
 from protocol import mavlink as pm
 from protocol.framing import Frame, fast_hil_actuator_controls
@@ -94,6 +95,10 @@ class Airframe:
         self.last_cmd_time_usec = -1
         self.rt_next = float("inf")  # real time: monotonic time of the next physics step
         self.last_cmd_wall = self.last_emit_wall = time.monotonic()
+        #: lockstep: called with the vehicle instead of stepping its physics and sending the
+        #: next step's telemetry; the caller (``sitl.vehicle.host``) then steps the physics
+        #: and calls :meth:`on_physics` and :meth:`end_step`. None: stepped here at once.
+        self.defer_step: Callable[[Airframe], None] | None = None
 
     # -- set-up ---------------------------------------------------------------------------
     def set_rates(self, control_rate_hz: float, physics_rate_hz: float) -> None:
@@ -225,7 +230,11 @@ class Airframe:
         if self.crashed:  # down (or diverged): the state stays as it is
             self.body.cmd[0, :] = 0.0
             return
-        outcome = self.body.advance(nsub)
+        self.on_physics(self.body.advance(nsub))
+
+    def on_physics(self, outcome: int) -> None:
+        """What the physics steps returned (``physics.advance``): the commander's touchdown
+        or lift-off, or the crash."""
         if outcome == TOUCHDOWN:
             self.commander.on_touchdown()
         elif outcome == LIFTOFF:
@@ -256,7 +265,14 @@ class Airframe:
         self.step_lockstep()
 
     def step_lockstep(self) -> None:
+        if self.defer_step is not None:  # a host steps the physics of several vehicles at once
+            self.defer_step(self)
+            return
         self.physics(self.nsub)
+        self.end_step()
+
+    def end_step(self) -> None:
+        """Lockstep, after the step's physics: the clock advances, the next step's telemetry."""
         self.k += 1
         self.t_us = self.k * self.period_us
         self.streams.emit_step(self)
