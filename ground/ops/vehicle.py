@@ -1,4 +1,5 @@
-"""``quadswarm airframe``: a vehicle process configured from a scenario (composition root).
+"""``quadswarm airframe``: a vehicle process configured from a scenario (composition root);
+with ``--instances`` several vehicles of the scenario in one process (``sitl.vehicle.host``).
 
 The scenario -> vehicle conversion lives here, on the ground's side of the layers: the
 vehicle (``sitl.vehicle``) knows nothing of scenarios, references or controller gains. The
@@ -10,6 +11,7 @@ ground's gains fail theirs); the vehicle checks its own values
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 
 import numpy as np
 
@@ -73,9 +75,25 @@ def airframe_config_from_args(args: argparse.Namespace) -> AirframeConfig:
     return config_from_args(args, airframe_base_config(args))
 
 
+def _base_configs() -> Callable[[argparse.Namespace], AirframeConfig]:
+    """:func:`airframe_base_config` loading each scenario once (``--instances``: one base
+    configuration per hosted vehicle, all from the same scenario)."""
+    from ground.scenario.loader import load_scenario
+
+    loaded: dict[str, object] = {}
+
+    def base(args: argparse.Namespace) -> AirframeConfig:
+        if args.scenario not in loaded:
+            loaded[args.scenario] = load_scenario(args.scenario, check=False)
+        return airframe_config_from_scenario(loaded[args.scenario], args.instance,
+                                             args.aircraft)
+    return base
+
+
 def main_airframe(args: argparse.Namespace) -> int:
     """Run ``quadswarm airframe`` (``sitl.vehicle.cli.run_from_args``)."""
-    return run_from_args(args, airframe_base_config)
+    return run_from_args(args, _base_configs() if getattr(args, "instances", None)
+                         else airframe_base_config)
 
 
 __all__ = ["add_airframe_arguments", "airframe_base_config", "airframe_config_from_args",

@@ -1,7 +1,8 @@
 """The vehicle process: its explicit options, their configuration, and the run.
 
 Run it as ``quadswarm airframe --instance I --scenario FILE [--ground-host H] [--gcs]
-[--realtime] [--signing-key-file F] [--base-port B] [--quiet]`` (``ground.ops.vehicle``
+[--realtime] [--signing-key-file F] [--base-port B] [--quiet]``, or with ``--instances
+0-11`` for several vehicles in one process (``sitl.vehicle.host``) (``ground.ops.vehicle``
 turns the scenario's aircraft ``I + 1`` into the base configuration; the options here
 override single values: ``--mass``, ``--inertia``, ``--fmax``, ``--position``,
 ``--euler-deg``...). On start it prints one line to stdout,
@@ -96,6 +97,11 @@ def landed_below(x0: np.ndarray) -> np.ndarray:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The vehicle's options (no scenario: see ``ground.ops.vehicle``)."""
     p.add_argument("--instance", type=int, default=0, help="instance I: sysid I+1, PX4 ports")
+    p.add_argument("--instances", default=None, metavar="LIST",
+                   help="several vehicles in this one process, e.g. 0-11 or 0,3,5-7 (each "
+                        "the vehicle --instance I would be: its ports, sysid, parameters, "
+                        "signing; one ready line each; --backend mavlink only; replaces "
+                        "--instance; see sitl.vehicle.host)")
     p.add_argument("--sysid", type=int, default=None, help="MAVLink system id (default I+1)")
     p.add_argument("--ground-host", default=ports.DEFAULT_GROUND_HOST,
                    help="host of the ground agent (telemetry target)")
@@ -296,11 +302,81 @@ def run(cfg: AirframeConfig, backend: str = "mavlink", json_port: int | None = N
     return 0
 
 
+def host_refusal(a: argparse.Namespace) -> str | None:
+    """Why ``--instances`` refuses the other options given (None: accepted): options that
+    name one vehicle's own port, id or file cannot be shared by several."""
+    backend = getattr(a, "backend", "mavlink")
+    if backend != "mavlink":
+        return (f"--instances hosts MAVLink vehicles only (--backend mavlink): not with "
+                f"--backend {backend} (run one process per instance)")
+    for flag, value in (("--sysid", a.sysid), ("--gcs-local-port", a.gcs_local_port),
+                        ("--aircraft", getattr(a, "aircraft", None))):
+        if value is not None:
+            return f"--instances: {flag} names one vehicle's own value: not with --instances"
+    for flag, value in (("--local-port", a.local_port), ("--remote-port", a.remote_port)):
+        if value not in (None, 0):
+            return (f"--instances: {flag} {value} names one vehicle's port (0 is allowed); "
+                    "use --base-port for a port scheme")
+    if a.signing_state not in (None, "off") and "{sysid}" not in a.signing_state:
+        return ("--instances: --signing-state FILE would be shared by every vehicle: give "
+                "'off' or a name with {sysid} in it (one file per vehicle)")
+    return None
+
+
+def _instance_args(a: argparse.Namespace, instance: int) -> argparse.Namespace:
+    """The options of hosted vehicle ``instance``: those of ``--instance I``."""
+    ns = argparse.Namespace(**vars(a))
+    ns.instance = instance
+    ns.instances = None
+    if a.signing_state not in (None, "off"):
+        sysid = ports.system_id(instance)
+        ns.signing_state = a.signing_state.replace("{sysid}", str(sysid))
+    return ns
+
+
+def host_configs_from_args(a: argparse.Namespace,
+                           base: Callable[[argparse.Namespace], AirframeConfig] | None = None
+                           ) -> list[AirframeConfig]:
+    """The configuration of every vehicle of ``--instances`` (ValueError for a bad list or
+    an option the host refuses, :func:`host_refusal`)."""
+    from sitl.vehicle.host import parse_instances
+
+    instances = parse_instances(a.instances)
+    why = host_refusal(a)
+    if why is not None:
+        raise ValueError(why)
+    cfgs = []
+    for i in instances:
+        ns = _instance_args(a, i)
+        cfgs.append(config_from_args(ns, base(ns) if base is not None else None))
+    return cfgs
+
+
+def _run_host_from_args(a: argparse.Namespace,
+                        base: Callable[[argparse.Namespace], AirframeConfig] | None) -> int:
+    from sitl.vehicle.host import run_host
+
+    try:
+        check_spin(a.spin_us)
+        cfgs = host_configs_from_args(a, base)
+    except (ValueError, SigningKeyError, OSError) as exc:
+        print(f"quadswarm airframe: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return run_host(cfgs)
+    except OSError as exc:
+        print(f"quadswarm airframe: {exc}", file=sys.stderr)
+        return 2
+
+
 def run_from_args(a: argparse.Namespace,
                   base: Callable[[argparse.Namespace], AirframeConfig] | None = None) -> int:
     """``quadswarm airframe``: log set-up, the configuration (``base(a)`` under the options),
-    the run; a bad option, key or base configuration exits 2 with the reason."""
+    the run; a bad option, key or base configuration exits 2 with the reason. With
+    ``--instances`` every listed vehicle in this process (``sitl.vehicle.host``)."""
     setup_logging(a.quiet, a.log_file)
+    if getattr(a, "instances", None):
+        return _run_host_from_args(a, base)
     try:
         check_spin(a.spin_us)
         cfg = config_from_args(a, base(a) if base is not None else None)
@@ -315,5 +391,5 @@ def run_from_args(a: argparse.Namespace,
         return 2
 
 
-__all__ = ["START_CHOICES", "add_arguments", "config_from_args", "landed_below", "run",
-           "run_from_args", "setup_logging"]
+__all__ = ["START_CHOICES", "add_arguments", "config_from_args", "host_configs_from_args",
+           "host_refusal", "landed_below", "run", "run_from_args", "setup_logging"]
