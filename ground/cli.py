@@ -309,6 +309,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a stock PX4 / ArduPilot SITL per aircraft between airframe and "
                         "agent ($QUADSWARM_PX4_BIN / $QUADSWARM_ARDUPILOT_BIN; real time, "
                         "attitude link, unsigned MAVLink: docs/autopilot-in-the-loop.md)")
+    from ground.ops.launcher import per_process_arg
+
+    p.add_argument("--airframes-per-process", type=per_process_arg, default=None, metavar="K|auto",
+                   help="vehicles per airframe process (default 1: one process per aircraft; "
+                        "auto: ceil(N / cores); docs/performance.md)")
     from ground.ops.router import add_router_arguments
 
     p = sub.add_parser("router", help="a Zenoh router (zenoh-python) from a JSON5 config")

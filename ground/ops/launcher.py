@@ -1,6 +1,9 @@
 """``quadswarm run``: the swarm end to end as separate OS processes.
 
-Starts one airframe process per aircraft (``quadswarm airframe --instance I``) and the ground
+Starts one airframe process per aircraft (``quadswarm airframe --instance I``) or, with
+``airframes_per_process`` K > 1 (``--airframes-per-process K|auto``, :func:`airframes_per_process`),
+one per group of K consecutive instances (``quadswarm airframe --instances A-B``,
+``sitl.vehicle.host``), and the ground
 service (``quadswarm ground``) — the very commands users run, as ``python -m ground.cli`` —
 waits for the ground service to finish the scenario, and
 shuts everything down. Any of: Ctrl-C / SIGTERM, a child that exits early, or the timeout
@@ -30,6 +33,7 @@ process starts.
 
 from __future__ import annotations
 
+import argparse
 import atexit
 import ctypes
 import json
@@ -82,6 +86,58 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
+#: ``--airframes-per-process auto``: aircraft per airframe process = ceil(N / cores), so
+#: there are about as many airframe processes as cores (each hosts its share of the swarm
+#: in one interpreter: ``sitl.vehicle.host``); 1 when N <= cores
+AUTO = "auto"
+
+
+def airframes_per_process(value: int | str, n_aircraft: int,
+                          cpu_count: int | None = None) -> int:
+    """The number of vehicles per airframe process: ``value`` (>= 1, at most N) or, for
+    ``"auto"``, ceil(N / cpu_count) (cpu_count: ``os.cpu_count()``). ValueError naming the
+    flag for anything else."""
+    if value == AUTO:
+        cores = cpu_count if cpu_count is not None else (os.cpu_count() or 1)
+        return max(1, math.ceil(n_aircraft / max(1, cores)))
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"--airframes-per-process {value!r}: need a whole number >= 1 or "
+                         f"'{AUTO}'")
+    if value > n_aircraft:
+        raise ValueError(f"--airframes-per-process {value}: more than the scenario's "
+                         f"{n_aircraft} aircraft")
+    return value
+
+
+def per_process_arg(text: str) -> int | str:
+    """argparse type of ``--airframes-per-process``: a whole number >= 1 or ``auto`` (more
+    than the scenario's aircraft is refused once the scenario is loaded)."""
+    if text.strip().lower() == AUTO:
+        return AUTO
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1 or '{AUTO}', got "
+                                         f"{text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 or '{AUTO}', got {v}")
+    return v
+
+
+def airframe_groups(n_aircraft: int, per_process: int) -> list[list[int]]:
+    """Instances 0..N-1 in consecutive groups of ``per_process`` (the last may be smaller)."""
+    return [list(range(a, min(a + per_process, n_aircraft)))
+            for a in range(0, n_aircraft, per_process)]
+
+
+def group_name(group: list[int]) -> str:
+    """The child (and compose service) name of an airframe process: ``airframe-I`` for one
+    vehicle (as before), ``airframes-A-B`` for a host of instances A..B."""
+    if len(group) == 1:
+        return f"airframe-{group[0]}"
+    return f"airframes-{group[0]}-{group[-1]}"
+
+
 class Launcher:
     def __init__(self, scenario_arg: str, n_aircraft: int, out_dir: Path, *,
                  realtime: bool = False, duration: float | None = None,
@@ -92,11 +148,20 @@ class Launcher:
                  spin_us: float = DEFAULT_SPIN_US, signing: bool = True,
                  signing_key_file: str | None = None, zenoh_auth: bool = True,
                  zenoh_config: str | None = None, link: str = "rotors",
-                 attitude_lead: bool = True, autopilot: str | None = None) -> None:
+                 attitude_lead: bool = True, autopilot: str | None = None,
+                 airframes_per_process: int = 1) -> None:
         if autopilot is not None and autopilot not in ap.AUTOPILOTS:
             raise ValueError(f"autopilot must be one of {', '.join(ap.AUTOPILOTS)}, "
                              f"got {autopilot!r}")
         self.autopilot = autopilot
+        if not isinstance(airframes_per_process, int) or airframes_per_process < 1:
+            raise ValueError("airframes_per_process must be a whole number >= 1, got "
+                             f"{airframes_per_process!r}")
+        if autopilot is not None and airframes_per_process != 1:
+            raise ValueError(f"--airframes-per-process: the --autopilot {autopilot} airframes "
+                             "run the simulator backend, one process per aircraft")
+        #: vehicles per airframe process (``sitl.vehicle.host`` when > 1)
+        self.per_process = min(airframes_per_process, max(1, n_aircraft))
         if autopilot is not None:  # the ground's --autopilot mode is real time, attitude link
             link, realtime, signing = "rotors", True, False
         if link not in ("rotors", "attitude"):
@@ -168,14 +233,21 @@ class Launcher:
         auth = ["--signing-key-file", str(key)] if self.signing and key else []
         zconf = self.zenoh_config or self.secrets.ground_zenoh_config
         zen = ["--zenoh-config", str(zconf)] if zconf else []
-        for i in range(self.n):
-            args = ["airframe", "--instance", str(i), "--scenario", self.scenario_arg,
+        if self.per_process > 1:  # the hosts' batched physics kernel, compiled once here
+            from sitl.vehicle.physics import compile_rows
+
+            compile_rows()
+        for group in airframe_groups(self.n, self.per_process):
+            which = (["--instance", str(group[0])] if self.per_process == 1 else
+                     ["--instances", f"{group[0]}-{group[-1]}"])
+            args = ["airframe", *which, "--scenario", self.scenario_arg,
                     "--quiet", *bp, *auth, *self.extra_airframe]
             if self.realtime:
                 args.append("--realtime")
             elif self.spin_us:
                 args += ["--spin-us", repr(self.spin_us)]
-            self._spawn(f"airframe-{i}", args, logs / f"airframe-{i}.log")
+            name = group_name(group)
+            self._spawn(name, args, logs / f"{name}.log")
         g = ["ground", "--scenario", self.scenario_arg, "--out", str(self.out_dir),
              "--swarm", self.swarm, "--zenoh-listen", self.zenoh_listen, "--bind", "127.0.0.1",
              *bp, *auth, *zen, *self.extra_ground]
@@ -298,6 +370,8 @@ class Launcher:
                "exit_codes": {n: p.returncode for n, p in self.children.items()},
                "zenoh_endpoint": self.zenoh_listen, "spin_us": self.spin_us,
                "signing": bool(self.signing), "autopilot": self.autopilot,
+               "airframes_per_process": self.per_process,
+               "airframe_processes": len(airframe_groups(self.n, self.per_process)),
                "zenoh_auth": "generated" if self.zenoh_auth else
                ("operator config" if self.zenoh_config else "off")}
         tmp = self.out_dir / "run.json.partial"
@@ -397,6 +471,12 @@ def main_run(args) -> int:
         return 2
     signing = (getattr(args, "signing", None) or "on") != "off"
     try:
+        per = getattr(args, "airframes_per_process", None)
+        per = 1 if per is None else airframes_per_process(per, scenario.n_aircraft)
+    except ValueError as exc:
+        print(f"quadswarm run: {exc}", file=sys.stderr)
+        return 2
+    try:
         launcher = Launcher(args.scenario, scenario.n_aircraft, args.out,
                             realtime=args.realtime, duration=args.duration, quiet=args.quiet,
                             swarm=args.swarm, base_port=args.base_port, timeout_s=args.timeout,
@@ -407,7 +487,7 @@ def main_run(args) -> int:
                             zenoh_config=getattr(args, "zenoh_config", None),
                             link=link,
                             attitude_lead=getattr(args, "attitude_lead", "on") == "on",
-                            autopilot=autopilot)
+                            autopilot=autopilot, airframes_per_process=per)
     except ValueError as exc:
         print(f"quadswarm run: {exc}", file=sys.stderr)
         return 2
