@@ -56,6 +56,8 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ground.ops.launcher import AUTO, airframe_groups, group_name, per_process_arg
+from ground.ops.launcher import airframes_per_process as resolve_per_process
 from ground.ops.secrets import DEPLOYMENT_SECRETS, SIGNING_KEY_NAME, ZENOH_USERS_NAME
 from protocol import ports
 
@@ -130,6 +132,8 @@ class Service:
     network_mode: str = ""  # e.g. "service:ground": that service's network namespace
     set_entrypoint: bool = False  # render ``entrypoint: [entrypoint]`` (the image's is replaced)
     literal_environment: dict[str, str] = field(default_factory=dict)  # no ${NAME:-} defaults
+    #: an airframe service's instances (not rendered; several: a host, ``--instances``)
+    instances: tuple[int, ...] = ()
 
 
 def _scenario_arg(scenario_file: str | Path, scenario_path: str) -> tuple[str, int]:
@@ -154,7 +158,8 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
                      auth: bool = True, secrets_path: str = SECRETS_MOUNT,
                      autopilot: str | None = None, autopilot_image: str | None = None,
                      autopilot_bin: str | None = None,
-                     autopilot_file_host: str | None = None) -> list[Service]:
+                     autopilot_file_host: str | None = None,
+                     airframes_per_process: int = 1) -> list[Service]:
     """The services of the swarm of ``scenario_file`` (a name or TOML path; N = its aircraft).
 
     ``scenario_path`` is the directory the services see the scenario file in (the compose
@@ -169,8 +174,15 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
     ``signing_key_file`` still replaces the generated key.
     ``autopilot`` ("px4" / "ardupilot"): the stock autopilot in the loop
     (:func:`autopilot_services`; the other ``autopilot_*`` arguments are its).
+    ``airframes_per_process`` K > 1: one airframe service per group of K consecutive
+    instances, ``airframes-A-B`` running ``quadswarm airframe --instances A-B``
+    (``sitl.vehicle.host``), healthy when instance A answers (a host opens every vehicle
+    before it serves any); 1 (the default) is one ``airframe-I`` per aircraft.
     """
     if autopilot is not None:
+        if airframes_per_process != 1:
+            raise ValueError(f"--airframes-per-process: the --autopilot {autopilot} airframes "
+                             "run the simulator backend, one process per aircraft")
         return autopilot_services(
             scenario_file, autopilot, swarm=swarm, image=image, zenoh_image=zenoh_image,
             scenario_path=scenario_path, scenario_dir_host=scenario_dir_host,
@@ -209,16 +221,23 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
         secrets=(ROUTER_CONFIG_SECRET, ZENOH_USERS_NAME) if auth else (),
     )
     out = [router]
-    for i in range(n):
-        name = f"airframe-{i}"
-        cmd = ("airframe", "--instance", str(i), "--scenario", scenario_arg,
+    if not isinstance(airframes_per_process, int) or not 1 <= airframes_per_process <= n:
+        raise ValueError(f"--airframes-per-process {airframes_per_process!r}: need a whole "
+                         f"number in 1..{n} (the scenario's aircraft)")
+    groups = airframe_groups(n, airframes_per_process)
+    for group in groups:
+        i = group[0]
+        name = group_name(group)
+        which = (("--instance", str(i)) if airframes_per_process == 1 else
+                 ("--instances", f"{group[0]}-{group[-1]}"))
+        cmd = ("airframe", *which, "--scenario", scenario_arg,
                "--ground-host", GROUND, "--bind-host", "0.0.0.0", *bp)
         out.append(Service(
             name=name, image=image, hostname=name, command=cmd, local_command=cmd,
             environment={**rt, **key_env}, volumes=scen_vol + key_vol,
             healthcheck=("health", "--port", str(plan.offboard_local(i)),
                          "--timeout", f"{HEALTH_PROBE_TIMEOUT_S:g}"),
-            restart="on-failure", secrets=key_sec,
+            restart="on-failure", secrets=key_sec, instances=tuple(group),
         ))
     gcmd = ("ground", "--scenario", scenario_arg, "--bind", "0.0.0.0", "--out", out_path, *bp)
     out.append(Service(
@@ -231,7 +250,7 @@ def compose_services(scenario_file: str | Path, *, swarm: str = "default",
         ports=tuple(f"{p}:{p}/udp" for p in (plan.offboard_remote(i) for i in range(n))),
         volumes=scen_vol + key_vol + (f"{OUT_VOLUME}:{out_path}",),
         depends_on=((ROUTER, "service_started"),
-                    *((f"airframe-{i}", "service_healthy") for i in range(n))),
+                    *((group_name(g), "service_healthy") for g in groups)),
         secrets=key_sec + ((GROUND_ZENOH_SECRET,) if auth else ()),
     ))
     return out
@@ -528,6 +547,11 @@ def add_compose_arguments(p: argparse.ArgumentParser) -> None:
                    help="the autopilot's binary inside its image (default "
                         f"{DEFAULT_AUTOPILOT_BIN['px4']} for PX4, "
                         f"{DEFAULT_AUTOPILOT_BIN['ardupilot']} for ArduPilot)")
+    p.add_argument("--airframes-per-process", type=per_process_arg, default=None,
+                   metavar="K|auto",
+                   help="one airframe service per K consecutive instances (quadswarm airframe "
+                        "--instances; default 1: one per aircraft; auto: ceil(N / the cores "
+                        "of the machine that generates the file))")
     p.add_argument("--scenario-dir", default=None, metavar="HOST_DIR",
                    help="mount source of /scenarios (default: the scenario's directory, "
                         "relative to the output file's directory, or docker/ for stdout)")
@@ -551,6 +575,9 @@ def _header(args: argparse.Namespace) -> str:
                                   None)):
         if value != default and value is not None:
             parts += [flag, str(value)]
+    per = getattr(args, "airframes_per_process", None)
+    if per not in (None, 1):
+        parts += ["--airframes-per-process", str(per)]
     if args.realtime:
         parts.append("--realtime")
     if args.auth == "off":
@@ -584,6 +611,18 @@ def main_compose(args: argparse.Namespace) -> int:
         extra = {"autopilot": autopilot, "autopilot_bin": args.autopilot_bin,
                  "autopilot_image": args.px4_image if autopilot == "px4"
                  else args.ardupilot_image, "autopilot_file_host": _rel(own, base)}
+    per = getattr(args, "airframes_per_process", None)
+    if per is not None:
+        extra["airframes_per_process"] = per
+        if per != 1:
+            from ground.scenario.loader import load_scenario
+
+            try:
+                extra["airframes_per_process"] = resolve_per_process(
+                    per, load_scenario(args.scenario).n_aircraft)
+            except ValueError as exc:
+                print(f"quadswarm compose: {exc}", file=sys.stderr)
+                return 2
     try:
         services = compose_services(args.scenario, swarm=args.swarm, image=args.image,
                                     zenoh_image=args.zenoh_image, scenario_dir_host=scen_dir,
@@ -595,7 +634,8 @@ def main_compose(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"quadswarm compose: {exc}", file=sys.stderr)
         return 2
-    n_airframes = sum(s.name.startswith("airframe-") for s in services)
+    n_airframes = sum(len(s.instances) if s.instances else 1 for s in services
+                      if s.name.startswith(("airframe-", "airframes-")))
     text = compose_yaml(services, header=_header(args), build_context=context,
                         dockerfile=os.path.relpath(DOCKER_DIR / "Dockerfile", REPO_ROOT))
     if args.auth == "on":
