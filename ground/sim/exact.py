@@ -44,7 +44,6 @@ from ground.sim.ode import (
     NONFINITE,
     ROWS_FULL,
     exact_advance,
-    exact_start,
     new_work,
     tableau,
 )
@@ -220,14 +219,12 @@ def _run_compiled(model: SwarmModel, cr, T: float, method: str, rtol: float, ato
             continue
         pk = piece_index(model.reference, piece)
         first_jump = bool(step_t)
-        if not exact_start(tab, cr, pk, model.control, model.physics, float(ta), float(tb),
-                           rtol_used, atol, sqrt_ny, dt_out, y, f, fs, ic, w, stats, rec_t, rec_V2,
-                           rows):
-            raise RuntimeError("exact run: more output rows than expected")
+        budget = 0  # the first call starts the interval
         while True:
-            status = exact_advance(tab, cr, pk, model.control, model.physics, float(tb),
-                                   rtol_used, atol, sqrt_ny, dt_out, STEPS_PER_CALL, y, f, fs,
-                                   ic, w, stats, rec_t, rec_V2, rows)
+            status = exact_advance(tab, cr, pk, model.control, model.physics, float(ta),
+                                   float(tb), rtol_used, atol, sqrt_ny, dt_out, budget, y, f,
+                                   fs, ic, w, stats, rec_t, rec_V2, rows)
+            budget = STEPS_PER_CALL
             collect(first_jump)
             first_jump = False
             if status == FAILED:

@@ -53,6 +53,9 @@ from sitl.model.dynamics import swarm_rhs
 from sitl.model.state import STATE_SIZE, Z
 
 _JIT = {"cache": True}
+# helpers inlined into the one entry point: each compiled function that reaches the
+# controller optimises all of it again, which made the first compile four times longer
+_INLINE = {"cache": True, "inline": "always"}
 
 # scipy's rk.py constants
 SAFETY = 0.9
@@ -136,7 +139,7 @@ def new_work(tab: Tableau, n: int) -> Work:
                 np.empty(tab.P.shape[1]))
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _rhs(cr: CompiledReference, piece: int, cp: ControlParams, ph: Physics, t: float,
          y: np.ndarray, w: Work, out: np.ndarray) -> None:
     """f(t, y) of the exact closed loop (ground.sim.model.exact_rhs on reference piece
@@ -151,13 +154,13 @@ def _rhs(cr: CompiledReference, piece: int, cp: ControlParams, ph: Physics, t: f
     out[:] = d.ravel()
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _rms(x: np.ndarray, sqrt_ny: float) -> float:
     """scipy's norm: numpy's vector norm sqrt(x . x) over sqrt(size)."""
     return math.sqrt(np.dot(x, x)) / sqrt_ny
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _record(t: float, y: np.ndarray, w: Work, stats: np.ndarray, rec_t: np.ndarray,
             rec_V2: np.ndarray, ic: np.ndarray) -> None:
     """Fold one accepted step (the controller evaluation in ``w`` at (t, y)) into the
@@ -172,7 +175,7 @@ def _record(t: float, y: np.ndarray, w: Work, stats: np.ndarray, rec_t: np.ndarr
     ic[IC_REC] = k + 1
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _emit(cr: CompiledReference, piece: int, cp: ControlParams, ph: Physics, t: float,
           y: np.ndarray, w: Work, rows: np.ndarray, ic: np.ndarray) -> bool:
     """The log row at (t, y): the controller on reference piece ``piece``, the errors against
@@ -190,12 +193,11 @@ def _emit(cr: CompiledReference, piece: int, cp: ControlParams, ph: Physics, t: 
     return True
 
 
-@njit(**_JIT)
-def exact_start(tab: Tableau, cr: CompiledReference, piece: int, cp: ControlParams,
-                ph: Physics, t0: float, t_bound: float, rtol: float, atol: float,
-                sqrt_ny: float, dt_out: float, y: np.ndarray, f: np.ndarray, fs: np.ndarray,
-                ic: np.ndarray, w: Work, stats: np.ndarray, rec_t: np.ndarray,
-                rec_V2: np.ndarray, rows: np.ndarray) -> bool:
+@njit(**_INLINE)
+def _start(tab: Tableau, cr: CompiledReference, piece: int, cp: ControlParams, ph: Physics,
+           t0: float, t_bound: float, rtol: float, atol: float, sqrt_ny: float, dt_out: float,
+           y: np.ndarray, f: np.ndarray, fs: np.ndarray, ic: np.ndarray, w: Work,
+           stats: np.ndarray, rec_t: np.ndarray, rec_V2: np.ndarray, rows: np.ndarray) -> bool:
     """Start an interval [t0, t_bound] from state y: record t0, emit its row if an output is
     due, f = f(t0, y) and the initial step of scipy's select_initial_step. False when
     ``rows`` is full."""
@@ -235,7 +237,7 @@ def exact_start(tab: Tableau, cr: CompiledReference, piece: int, cp: ControlPara
     return True
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _error_norm(tab: Tableau, K: np.ndarray, h: float, scale: np.ndarray,
                 sqrt_ny: float) -> float:
     """RungeKutta._estimate_error_norm (DOP853's own for DOP853)."""
@@ -255,15 +257,24 @@ def _error_norm(tab: Tableau, K: np.ndarray, h: float, scale: np.ndarray,
 
 @njit(**_JIT)
 def exact_advance(tab: Tableau, cr: CompiledReference, piece: int, cp: ControlParams,
-                  ph: Physics, t_bound: float, rtol: float, atol: float, sqrt_ny: float,
-                  dt_out: float, max_steps: int, y: np.ndarray, f: np.ndarray,
+                  ph: Physics, t0: float, t_bound: float, rtol: float, atol: float,
+                  sqrt_ny: float, dt_out: float, max_steps: int, y: np.ndarray, f: np.ndarray,
                   fs: np.ndarray, ic: np.ndarray, w: Work, stats: np.ndarray,
                   rec_t: np.ndarray, rec_V2: np.ndarray, rows: np.ndarray) -> int:
-    """Take up to ``max_steps`` accepted steps of the interval towards ``t_bound`` (scipy's
-    RungeKutta._step_impl and OdeSolver.step), recording each and emitting the rows due in
-    it. y, f, fs, ic carry the integration between calls. Returns RUNNING (budget spent),
-    FINISHED (t_bound reached), FAILED (step below the minimum; fs[FS_T_FAIL] the time),
-    CRASHED (an aircraft at z <= 0), NONFINITE or ROWS_FULL."""
+    """Integrate the interval [t0, t_bound] of reference piece ``piece``.
+
+    ``max_steps`` = 0 starts it from state y (:func:`_start`: the record at t0, its row if
+    an output is due, f(t0, y) and scipy's initial step). Otherwise take up to ``max_steps``
+    accepted steps (scipy's RungeKutta._step_impl and OdeSolver.step), recording each and
+    emitting the rows due in it. y, f, fs, ic carry the integration between calls (one
+    compiled entry point: see _INLINE). Returns RUNNING (started, or budget spent), FINISHED
+    (t_bound reached), FAILED (step below the minimum; fs[FS_T_FAIL] the time), CRASHED (an
+    aircraft at z <= 0), NONFINITE or ROWS_FULL."""
+    if max_steps == 0:
+        if not _start(tab, cr, piece, cp, ph, t0, t_bound, rtol, atol, sqrt_ny, dt_out, y, f,
+                      fs, ic, w, stats, rec_t, rec_V2, rows):
+            return ROWS_FULL
+        return RUNNING
     K = w.K
     S = tab.n_stages
     ny = y.shape[0]
@@ -353,7 +364,7 @@ def exact_advance(tab: Tableau, cr: CompiledReference, piece: int, cp: ControlPa
             return RUNNING
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _dense_rows(tab: Tableau, cr: CompiledReference, piece: int, cp: ControlParams,
                 ph: Physics, t_old: float, t: float, h: float, y_old: np.ndarray,
                 y: np.ndarray, f: np.ndarray, w: Work, fs: np.ndarray, dt_out: float,
@@ -403,4 +414,4 @@ def _dense_rows(tab: Tableau, cr: CompiledReference, piece: int, cp: ControlPara
     return True
 
 
-__all__ = ["Tableau", "Work", "exact_advance", "exact_start", "new_work", "tableau"]
+__all__ = ["Tableau", "Work", "exact_advance", "new_work", "tableau"]
