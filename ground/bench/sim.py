@@ -2,7 +2,13 @@
 
 Measured in one run on the current machine, so the ratios between rows are meaningful even
 when the machine is shared; absolute numbers move with load. Numba compilation is done (or
-loaded from its cache) before any timing starts.
+loaded from its cache) before any timing starts; how long that took is reported
+(``warm_up_s``: seconds of compiling after an install or a change of the kernels, well under
+one second from numba's cache). Every ratio is the run's loop only (``real_time_factor``:
+simulated seconds over the wall time of the integration, outputs and summary excluded).
+The exact rows run the compiled integrator (:mod:`ground.sim.ode`); one row runs scipy's
+solvers on the same problem (``engine="scipy"``, the run before the compiled integrator),
+so the gain is measured in the same run.
 """
 
 from __future__ import annotations
@@ -19,18 +25,22 @@ from ground.sim.model import SwarmModel
 from sitl.model.dynamics import rk4_step
 
 
-def _warm_up() -> None:
+def _warm_up() -> float:
+    """Compile (or load from numba's cache) every kernel the benchmark runs; seconds taken."""
+    t0 = time.perf_counter()
     s = load_scenario("paper")
     run_exact(s, duration_s=0.01, progress=False)
+    run_exact(s, duration_s=0.01, progress=False, engine="scipy")
     run_fixed_step(load_scenario("gentle"), duration_s=0.02, progress=False)
     run_fixed_step(s, duration_s=0.02, progress=False)
+    return time.perf_counter() - t0
 
 
-def _exact_row(label: str, scenario, duration: float) -> dict:
-    r = run_exact(scenario, duration_s=duration, progress=False)
+def _exact_row(label: str, scenario, duration: float, engine: str = "compiled") -> dict:
+    r = run_exact(scenario, duration_s=duration, progress=False, engine=engine)
     s = r.summary
     return {
-        "case": label, "mode": "exact", "n_aircraft": s["n_aircraft"],
+        "case": label, "mode": "exact", "engine": engine, "n_aircraft": s["n_aircraft"],
         "sim_s": s["duration_s"], "wall_s": s["wall_time_s"],
         "sim_s_per_wall_s": s["real_time_factor"],
         "steps": s["integrator"]["steps"],
@@ -66,13 +76,15 @@ def _fixed_row(label: str, scenario, duration: float) -> dict:
 
 
 def bench_sim(quick: bool = False) -> dict:
-    """Run the benchmark set, print a table, return the rows."""
-    _warm_up()
+    """Run the benchmark set, print a table, return the rows and the headline ratios."""
+    warm = _warm_up()
     rows = []
     paper = load_scenario("paper")
     rows.append(_exact_row("paper, exact, full" if not quick else "paper, exact, 5 s",
                            paper, 5.0 if quick else paper.duration_s))
     horizon = 2.0 if quick else 20.0
+    rows.append(_exact_row(f"paper, exact, first {horizon:.0f} s, scipy's solver", paper,
+                           horizon, engine="scipy"))
     for n in (6, 12, 24):
         s = paper if n == 6 else generate_sphere_scenario(n)
         rows.append(_exact_row(f"exact, first {horizon:.0f} s, N={n}", s, horizon))
@@ -82,8 +94,14 @@ def bench_sim(quick: bool = False) -> dict:
     for n in (6, 12, 24):
         rows.append(_physics_row(n, 2.0 if quick else 10.0))
     rows.extend(_extra_rows(quick))
+    flyable = next(r for r in rows if r["case"].startswith("fixed-step flyable 250 Hz"))
+    headline = {"flyable_paper_real_time_factor": flyable["sim_s_per_wall_s"],
+                "exact_paper_real_time_factor": rows[0]["sim_s_per_wall_s"], "warm_up_s": warm}
     _print(rows)
-    return {"rows": rows}
+    print(f"in process, loop only: flyable paper {headline['flyable_paper_real_time_factor']:.1f}x"
+          f" real time, exact paper {headline['exact_paper_real_time_factor']:.1f}x; kernels "
+          f"ready in {warm:.1f} s (compiled or loaded from numba's cache)")
+    return {"rows": rows, **headline}
 
 
 def _extra_rows(quick: bool) -> list[dict]:
