@@ -56,7 +56,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ground.ops.launcher import AUTO, airframe_groups, group_name, per_process_arg
+from ground.ops.launcher import airframe_groups, group_name, per_process_arg
 from ground.ops.launcher import airframes_per_process as resolve_per_process
 from ground.ops.secrets import DEPLOYMENT_SECRETS, SIGNING_KEY_NAME, ZENOH_USERS_NAME
 from protocol import ports
