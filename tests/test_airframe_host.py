@@ -375,7 +375,7 @@ def test_hosted_vehicles_sign_and_keep_their_own_replay_state(hosts, tmp_path):
 
 
 @pytest.mark.system
-def test_hosted_vehicles_fly_in_real_time(hosts):
+def test_hosted_vehicles_fly_in_real_time_each_with_its_failsafe(hosts):
     h = hosts("0-1", "--realtime")
     for c in h.clients.values():
         assert c.arm().result == M.MAV_RESULT_ACCEPTED
@@ -389,6 +389,13 @@ def test_hosted_vehicles_fly_in_real_time(hosts):
                     last[i] = m.time_usec
     # each clock ran on the wall clock's pace (~1 s, in 4 ms steps)
     assert set(last) == {0, 1} and all(0.5e6 < t < 1.5e6 for t in last.values()), last
+    t_end = time.monotonic() + 1.0  # vehicle 1's commands stop: its failsafe, not 0's
+    while time.monotonic() < t_end:
+        h.clients[0].actuators(0, HOVER, lockstep=False)
+        for c in h.clients.values():
+            c.recv(0.01)
+    assert h.clients[1].param_get("QS_FS_COUNT") == 1
+    assert h.clients[0].param_get("QS_FS_COUNT") == 0
 
 
 def _rss_kb(instances: str, tmp: Path, scenario: str) -> int:
