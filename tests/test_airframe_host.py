@@ -137,6 +137,23 @@ def test_airframe_host_refuses_backends_and_one_vehicle_options(tmp_path):
 
 
 @pytest.mark.system
+def test_a_host_that_cannot_bind_one_vehicle_exits_2_naming_it(tmp_path):
+    base = free_base_port(3)
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", base + 5000 + 2))
+    try:
+        p = subprocess.run([sys.executable, "-m", "ground.cli", "airframe", "--instances",
+                            "0-2", "--scenario", "hover", "--bind-host", "127.0.0.1",
+                            "--base-port", str(base), "--quiet"], cwd=REPO,
+                           capture_output=True, text=True, timeout=120,
+                           env=dict(os.environ, XDG_STATE_HOME=str(tmp_path)))
+    finally:
+        taken.close()
+    assert p.returncode == 2 and f"instance 2 (local port 127.0.0.1:{base + 5002})" in p.stderr
+    assert "ready" not in p.stdout
+
+
+@pytest.mark.system
 def test_airframe_host_refusal_exits_2_with_the_reason():
     p = subprocess.run([sys.executable, "-m", "ground.cli", "airframe", "--instances", "0-1",
                         "--backend", "px4"], cwd=REPO, capture_output=True, text=True,

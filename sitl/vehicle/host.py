@@ -149,8 +149,12 @@ class Host:
         """Bind every vehicle's links, compile the physics (before the ready lines)."""
         try:
             for v in self.vehicles:
-                v.open()
                 self.opened.append(v)
+                try:
+                    v.open()
+                except OSError as exc:  # say which of the vehicles could not bind
+                    raise OSError(f"instance {v.cfg.instance} (local port "
+                                  f"{v.cfg.bind_host}:{v.cfg.local_port}): {exc}") from exc
         except BaseException:
             self.close()
             raise
