@@ -149,12 +149,16 @@ class Host:
         """Bind every vehicle's links, compile the physics (before the ready lines)."""
         try:
             for v in self.vehicles:
-                self.opened.append(v)
                 try:
                     v.open()
-                except OSError as exc:  # say which of the vehicles could not bind
-                    raise OSError(f"instance {v.cfg.instance} (local port "
-                                  f"{v.cfg.bind_host}:{v.cfg.local_port}): {exc}") from exc
+                except BaseException as exc:
+                    for link in v.links:  # not Airframe.close: its replay state was not read
+                        link.close()
+                    if isinstance(exc, OSError):  # say which of the vehicles could not bind
+                        raise OSError(f"instance {v.cfg.instance} (local port "
+                                      f"{v.cfg.bind_host}:{v.cfg.local_port}): {exc}") from exc
+                    raise
+                self.opened.append(v)
         except BaseException:
             self.close()
             raise
