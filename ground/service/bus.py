@@ -247,14 +247,20 @@ class SwarmBus:
         with self._lock:
             return set(self.alive)
 
-    def publish(self, sample: StateSample | bytes, aircraft_id: int | None = None) -> None:
-        """Publish a state sample (or its encoded payload, naming ``aircraft_id``)."""
+    def publish(self, sample: StateSample | bytes, aircraft_id: int | None = None, *,
+                echo: bool = True) -> None:
+        """Publish a state sample (or its encoded payload, naming ``aircraft_id``).
+        ``echo``: hand it back through :meth:`drain` like any other sample (False: the
+        caller has taken it already, as the lockstep does)."""
         if isinstance(sample, bytes):
             payload = sample
         else:
             payload, aircraft_id = sample.encode(), sample.aircraft_id
         self._pubs[aircraft_id].put(payload)
-        self._own.append(payload)
+        if echo:
+            self._own.append(payload)
+        else:
+            self.samples_rx += 1  # taken by this process's agents all the same (summary)
         self.samples_tx += 1
 
     def publish_status(self, text: str) -> None:

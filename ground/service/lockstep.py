@@ -218,9 +218,9 @@ class Lockstep:
 
     def _publish(self, agent: Agent, order: int) -> None:
         """Publish the agent's sample of ``order`` and take it into the table at once
-        (its echo through the session is then a duplicate)."""
+        (no echo back through :meth:`SwarmBus.drain`: it would be a duplicate)."""
         payload = agent.sample(order)
-        self.bus.publish(payload, agent.aircraft_id)
+        self.bus.publish(payload, agent.aircraft_id, echo=False)
         self.on_fields([decode_fields(payload)], own=True)
 
     def on_fields(self, got: list[tuple], own: bool = False) -> None:
