@@ -25,6 +25,7 @@ from ground.output.log import Log, read_log
 from ground.scenario.loader import load_scenario
 from ground.sim.fixed_step import run_fixed_step
 from ground.sim.metrics import SUMMARY_KEYS
+from protocol import ports
 from sitl.pytest_plugin import free_base_port
 
 pytestmark = pytest.mark.system
@@ -273,3 +274,18 @@ def test_realtime_run_and_an_agent_killed_mid_run(swarm, tmp_path):
     assert s["command_latency_us"]["count"] > 1000
     log6 = (tmp_path / "airframe-5.log").read_text().lower()
     assert "failsafe" in log6
+
+
+def test_a_ground_whose_port_is_taken_says_so_and_exits():
+    """A port in use: a clear message naming aircraft and port, exit 2, at once (it used
+    to raise after opening its Zenoh session, whose thread then kept the process alive)."""
+    base = free_base_port(2)
+    port = ports.PortPlan(base_port=base).offboard_remote(1)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", port))
+        r = subprocess.run([PY, "-m", "ground.cli", "ground", "--scenario", "paper",
+                            "--base-port", str(base), "--bind", "127.0.0.1", "--quiet"],
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert f"aircraft 2: cannot bind UDP 127.0.0.1:{port}" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr

@@ -71,7 +71,7 @@ def add_ground_arguments(p: argparse.ArgumentParser) -> None:
 def main_ground(args: argparse.Namespace) -> int:
     from ground.output.write import check_writable
     from ground.scenario.loader import load_scenario
-    from ground.service.service import GroundService
+    from ground.service.service import BindError
     from ground.service.startup import LinkError
 
     logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING,
@@ -114,17 +114,12 @@ def main_ground(args: argparse.Namespace) -> int:
         return 2
     key = load_signing_key(args.signing_key_file)
     plan = ports.PortPlan(base_port=args.base_port) if args.base_port else ports.DEFAULT_PORTS
-    svc = GroundService(scenario, instances, swarm=args.swarm,
-                        zenoh=ZenohOptions.from_args(args), realtime=args.realtime,
-                        bind_host=args.bind, port_plan=plan, key=key,
-                        duration_s=args.duration, out_dir=args.out,
-                        progress=False if args.quiet else None,
-                        neighbour_timeout_s=args.neighbour_timeout, controller=args.controller,
-                        startup_timeout_s=args.startup_timeout, spin_us=args.spin_us,
-                        step_timeout_s=args.step_timeout,
-                        max_extrapolation_s=args.max_extrapolation, link=args.link,
-                        attitude_lead=args.attitude_lead == "on", autopilot=args.autopilot,
-                        telemetry_hz=args.telemetry_rate)
+    try:
+        svc = _service(args, scenario, instances, key, plan)
+    except BindError as exc:
+        print(f"quadswarm ground: {exc} (another run on these ports? --base-port moves them)",
+              file=sys.stderr)
+        return 2
     try:
         summary = svc.run()
     except LinkError as exc:
@@ -138,6 +133,23 @@ def main_ground(args: argparse.Namespace) -> int:
         "scenario", "mode", "completed", "stop_reason", "min_separation_m",
         "final_position_error_m", "command_latency_us", "wall_time_s")}, default=str))
     return 0 if summary.get("completed") else 4
+
+
+def _service(args: argparse.Namespace, scenario, instances: list[int], key: bytes | None,
+             plan: ports.PortPlan):
+    from ground.service.service import GroundService
+
+    return GroundService(scenario, instances, swarm=args.swarm,
+                         zenoh=ZenohOptions.from_args(args), realtime=args.realtime,
+                         bind_host=args.bind, port_plan=plan, key=key,
+                         duration_s=args.duration, out_dir=args.out,
+                         progress=False if args.quiet else None,
+                         neighbour_timeout_s=args.neighbour_timeout, controller=args.controller,
+                         startup_timeout_s=args.startup_timeout, spin_us=args.spin_us,
+                         step_timeout_s=args.step_timeout,
+                         max_extrapolation_s=args.max_extrapolation, link=args.link,
+                         attitude_lead=args.attitude_lead == "on", autopilot=args.autopilot,
+                         telemetry_hz=args.telemetry_rate)
 
 
 def _autopilot_refusal(args: argparse.Namespace, scenario) -> str | None:

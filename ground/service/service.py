@@ -103,6 +103,10 @@ DRAIN_CHUNK = 256  # Zenoh samples taken into Python per drain (a bounded list)
 _yield = getattr(os, "sched_yield", lambda: time.sleep(0))
 
 
+class BindError(OSError):
+    """An agent's MAVLink port could not be bound (the message names aircraft and port)."""
+
+
 class GroundService:
     """All agents of this process, one event loop (module docstring)."""
 
@@ -136,10 +140,25 @@ class GroundService:
             warm_kernels(scenario, controller, LocalReferences(
                 model, scenario.reference.offsets_m, self.instances), self.instances[0])
             warm_records_kernels(model)
-        self.bus = SwarmBus(zenoh, swarm, [ports.system_id(i) for i in self.instances])
-        self.agents = [Agent(i, scenario, agent_link(i, bind_host, port_plan.offboard_remote(i),
-                                                     key), controller, link_kind=link)
-                       for i in self.instances]
+        # The sockets first: a port in use is a clear error before any Zenoh session (whose
+        # threads would keep a failed process from exiting).
+        self.agents: list[Agent] = []
+        for i in self.instances:
+            port = port_plan.offboard_remote(i)
+            try:
+                link_i = agent_link(i, bind_host, port, key)
+            except OSError as exc:
+                for a in self.agents:
+                    a.link.close()
+                raise BindError(f"aircraft {ports.system_id(i)}: cannot bind UDP "
+                                f"{bind_host}:{port}: {exc.strerror or exc}") from exc
+            self.agents.append(Agent(i, scenario, link_i, controller, link_kind=link))
+        try:
+            self.bus = SwarmBus(zenoh, swarm, [ports.system_id(i) for i in self.instances])
+        except BaseException:
+            for a in self.agents:
+                a.link.close()
+            raise
         for a in self.agents:
             a.lockstep = not realtime
         self.by_id = {a.aircraft_id: a for a in self.agents}
@@ -169,6 +188,7 @@ class GroundService:
         self.stop_reason: str | None = None
         self.stalled: str | None = None  # the watchdog's message when the lockstep stalled
         self.loop_wall = math.nan
+        self.loop_start_unix = math.nan
         self.peak_rss_flight_kb = 0  # this process's peak resident memory when the loop ended
         self.holdups: list[dict] = []  # real time: loop iterations that took too long
         self._gc = _GcClock()
@@ -203,6 +223,7 @@ class GroundService:
             if self.out_dir is not None:
                 self.records.open_log(self.out_dir)  # rows streamed from now on
             t_loop = time.perf_counter()
+            self.loop_start_unix = time.time()  # the first step (bench run: start-up)
             try:
                 self._loop()
             except StallError as exc:
@@ -400,6 +421,7 @@ class GroundService:
         seen = self.records.stats.seen
         process = {"ground_cpu_s": time.process_time(),
                    "loop_wall_s": self.loop_wall,
+                   "loop_start_unix_s": self.loop_start_unix,
                    "peak_rss_flight_kb": self.peak_rss_flight_kb,
                    "zenoh_samples_sent": self.bus.samples_tx,
                    "zenoh_samples_received": self.bus.samples_rx,
@@ -465,4 +487,4 @@ def _newest(msgs: list, agent: Agent, kinds: tuple[str, ...]) -> list:
     return rest + [last[k] for k in kinds if k in last]
 
 
-__all__ = ["GroundService", "HEARTBEAT_S"]
+__all__ = ["BindError", "GroundService", "HEARTBEAT_S"]
