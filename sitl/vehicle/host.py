@@ -17,9 +17,10 @@ its next step's telemetry, as it would have at once. Per vehicle nothing is reor
 other input for a vehicle whose step is pending, and its wall-clock duties, first step the
 pending physics. ``advance_rows`` applies per row the very operations of a one-vehicle
 ``advance``, so the telemetry is bit for bit that of one process per vehicle; only when it is
-sent changes. A vehicle whose command does not come waits as on its own (its re-send timer
-is unchanged); after one re-send interval without a command it no longer holds the others'
-batch up (it counts again from its next command).
+sent changes. The batch waits for the vehicles whose clocks are at the same step (in a
+lockstep swarm all of them); one whose command does not come waits as on its own (its
+re-send timer is unchanged) and holds the others up by :data:`BATCH_WAIT_S` at most; one
+left behind at an earlier step (no longer flown) is not waited for.
 
 Real time: each vehicle is paced by the wall clock on its own, as in its own process.
 """
@@ -46,10 +47,11 @@ from sitl.vehicle.vehicle import Airframe
 log = logging.getLogger("quadswarm.airframe")
 
 _yield = getattr(os, "sched_yield", lambda: time.sleep(0))
-#: lockstep: the longest a vehicle whose command came waits for the other hosted vehicles'
-#: commands before the batch is stepped without them (the ground sends its commands in a
-#: row: ~10-20 us apart; a lost one must not hold the others up for a re-send interval)
-BATCH_WAIT_S = 0.002
+#: lockstep: the longest a vehicle whose command came waits for the commands of the other
+#: hosted vehicles at its step before the batch is stepped without them (the ground sends its
+#: commands in a row, ~10-20 us apart; a lost one must not hold the others up for a re-send
+#: interval, 20 ms by default)
+BATCH_WAIT_S = 0.005
 #: datagrams read from one socket before the next socket gets its turn
 READS_PER_SOCKET = 64
 
@@ -128,12 +130,12 @@ class Host:
         self.duties: list[EventLoop] = []
         self.poller = select.poll()
         self.by_fd: dict[int, tuple[int, MavlinkLink]] = {}
-        # lockstep batches
+        # lockstep batches: a vehicle whose clock runs is counted at its step's time
         self.pending: list[int] = []
         self.is_pending = [False] * n
-        self.live = [False] * n  # flown: its commands come (module docstring)
-        self.n_live = 0
-        self.last_defer = [0.0] * n
+        self.at_t: list[int | None] = [None] * n  # the step time it is counted at
+        self.count_at: dict[int, int] = {}  # vehicles whose clock runs, by step time
+        self.pending_at: dict[int, int] = {}  # of them, those whose command came
         self.batch_t0 = 0.0
         self.p_src: list[np.ndarray | None] = [None] * n  # the P each row was copied from
         self.calls = self.stepped = self.waits = 0
@@ -194,35 +196,36 @@ class Host:
     def _defer(self, v: Airframe) -> None:
         """``Airframe.defer_step``: ``v``'s command for its step came."""
         i = self.row_of[id(v)]
-        now = time.monotonic()
+        t = v.t_us
+        if self.at_t[i] is None:  # its clock has just started: counted from now on
+            self.at_t[i] = t
+            self.count_at[t] = self.count_at.get(t, 0) + 1
         self.pending.append(i)
         self.is_pending[i] = True
-        self.last_defer[i] = now
-        if not self.live[i]:
-            self.live[i] = True
-            self.n_live += 1
+        self.pending_at[t] = self.pending_at.get(t, 0) + 1
         if len(self.pending) == 1:
-            self.batch_t0 = now
+            self.batch_t0 = time.monotonic()
+
+    def complete(self) -> bool:
+        """Every vehicle at the pending steps' times has its command (vehicles left behind
+        at an earlier step, e.g. no longer flown, are not waited for)."""
+        return all(k >= self.count_at[t] for t, k in self.pending_at.items())
 
     def maybe_flush(self, now: float) -> None:
         """Step the pending batch when it is complete or has waited long enough."""
         if not self.pending:
             return
-        if len(self.pending) >= self.n_live:
+        if self.complete():
             self.flush()
         elif now - self.batch_t0 >= BATCH_WAIT_S:
             self.waits += 1
-            for i, v in enumerate(self.vehicles):  # no command for a re-send interval
-                if self.live[i] and not self.is_pending[i] \
-                        and now - self.last_defer[i] > v.resend_s:
-                    self.live[i] = False
-                    self.n_live -= 1
             self.flush()
 
     def flush(self) -> None:
         """The pending vehicles' physics (one ``advance_rows`` per group of equal physics
         step and gravity), then each vehicle's outcome and next step's telemetry."""
         pending, self.pending = self.pending, []
+        self.pending_at.clear()
         groups: dict[tuple[int, float, float], list[int]] = {}
         for i in pending:
             self.is_pending[i] = False
@@ -250,11 +253,21 @@ class Host:
                 if i in outcome:
                     v.on_physics(outcome[i])
                 v.end_step()
+                self._recount(i, v.t_us)
             except Shutdown:
                 raise
             except Exception:  # as a datagram's error on its own: logged, counted
                 log.exception("error ending the step of sysid %s", v.sysid)
                 v.counters["QS_RX_BAD"] += 1
+
+    def _recount(self, i: int, t: int) -> None:
+        old = self.at_t[i]
+        if old is not None:
+            self.count_at[old] -= 1
+            if not self.count_at[old]:
+                del self.count_at[old]
+        self.at_t[i] = t
+        self.count_at[t] = self.count_at.get(t, 0) + 1
 
     # -- input ----------------------------------------------------------------------------
     def _read(self, i: int, link: MavlinkLink) -> bool:
