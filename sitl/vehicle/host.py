@@ -14,13 +14,14 @@ once (``Airframe.defer_step``); when every vehicle being flown has its command (
 call of ``sitl.vehicle.physics.advance_rows`` over the host's stacked state
 (``physics.BodyRows``; every body is a row), then each vehicle handles its outcome and sends
 its next step's telemetry, as it would have at once. Per vehicle nothing is reordered: any
-other input for a vehicle whose step is pending, and its wall-clock duties, first step the
-pending physics. ``advance_rows`` applies per row the very operations of a one-vehicle
-``advance``, so the telemetry is bit for bit that of one process per vehicle; only when it is
-sent changes. The batch waits for the vehicles whose clocks are at the same step (in a
-lockstep swarm all of them); one whose command does not come waits as on its own (its
-re-send timer is unchanged) and holds the others up by :data:`BATCH_WAIT_S` at most; one
-left behind at an earlier step (no longer flown) is not waited for.
+other input for a vehicle whose step is pending first steps the pending physics, and its
+wall-clock duties wait until its step is done (as they come after it on its own).
+``advance_rows`` applies per row the very operations of a one-vehicle ``advance``, so the
+telemetry is bit for bit that of one process per vehicle; only when it is sent changes. The
+batch waits for the vehicles whose clocks are at the same step (in a lockstep swarm all of
+them); one whose command does not come waits as on its own (its re-send timer is unchanged)
+and holds the others up by :data:`BATCH_WAIT_S` at most; one left behind at an earlier step
+(no longer flown) is not waited for.
 
 Real time: each vehicle is paced by the wall clock on its own, as in its own process.
 """
@@ -327,15 +328,21 @@ class Host:
     # -- wall clock -----------------------------------------------------------------------
     def _timers(self, now: float) -> None:
         """Every vehicle's wall-clock duties that are due (real time: also after input or
-        physics, as its own loop runs them on every turn); the next deadline of all."""
+        physics, as its own loop runs them on every turn), but those of a vehicle whose
+        step is pending; the next deadline of all."""
         nxt = math.inf
         for i, v in enumerate(self.vehicles):
             d = self.deadline[i]
             if v.lockstep and v.started:
                 d = min(d, v.last_emit_wall + v.resend_s)
+            if self.is_pending[i]:
+                # its command came: on its own it would have stepped and sent its telemetry
+                # (no re-send due then); its duties wait for the batch, at most until the
+                # batch's deadline (flushing here would cut the batch short whenever a step
+                # takes longer than the re-send interval)
+                nxt = min(nxt, self.batch_t0 + BATCH_WAIT_S)
+                continue
             if now >= d or self.touched[i]:
-                if self.is_pending[i]:
-                    self.flush()
                 d = self.duties[i]._timers_guarded(now)
                 self.touched[i] = False
             self.deadline[i] = d
