@@ -14,7 +14,7 @@ once (``Airframe.defer_step``); when every vehicle being flown has its command (
 call of ``sitl.vehicle.physics.advance_rows`` over the host's stacked state
 (``physics.BodyRows``; every body is a row), then each vehicle handles its outcome and sends
 its next step's telemetry, as it would have at once. Per vehicle nothing is reordered: any
-other input for a vehicle whose step is pending first steps the pending physics, and its
+other input for a vehicle whose step is pending first steps that vehicle alone, and its
 wall-clock duties wait until its step is done (as they come after it on its own).
 ``advance_rows`` applies per row the very operations of a one-vehicle ``advance``, so the
 telemetry is bit for bit that of one process per vehicle; only when it is sent changes. The
@@ -139,7 +139,7 @@ class Host:
         self.pending_at: dict[int, int] = {}  # of them, those whose command came
         self.batch_t0 = 0.0
         self.p_src: list[np.ndarray | None] = [None] * n  # the P each row was copied from
-        self.calls = self.stepped = self.waits = 0
+        self.calls = self.stepped = self.waits = self.singles = 0
         # wall-clock duties
         self.deadline = [0.0] * n
         self.next_due = 0.0
@@ -261,6 +261,28 @@ class Host:
                 log.exception("error ending the step of sysid %s", v.sysid)
                 v.counters["QS_RX_BAD"] += 1
 
+    def step_one(self, i: int) -> None:
+        """Step pending vehicle ``i`` alone (its own ``advance``: the same bits), leaving the
+        others' batch as it is: more input for it came first (e.g. a command the ground sent
+        again after the vehicle's re-sent telemetry, stale once it has stepped)."""
+        v = self.vehicles[i]
+        self.pending.remove(i)
+        self.is_pending[i] = False
+        t = v.t_us
+        self.pending_at[t] -= 1
+        if not self.pending_at[t]:
+            del self.pending_at[t]
+        self.singles += 1
+        try:
+            v.physics(v.nsub)
+            v.end_step()
+            self._recount(i, v.t_us)
+        except Shutdown:
+            raise
+        except Exception:  # as a datagram's error on its own: logged, counted
+            log.exception("error ending the step of sysid %s", v.sysid)
+            v.counters["QS_RX_BAD"] += 1
+
     def _recount(self, i: int, t: int) -> None:
         old = self.at_t[i]
         if old is not None:
@@ -277,7 +299,7 @@ class Host:
         except OSError:
             return False
         if self.is_pending[i]:  # its step first: nothing overtakes it (module docstring)
-            self.flush()
+            self.step_one(i)
         v = self.vehicles[i]
         try:
             v.on_datagram(link, data, addr)
@@ -408,7 +430,7 @@ def run_host(cfgs: list[AirframeConfig]) -> int:
         mean = host.stepped / host.calls if host.calls else 0.0
         print(f"{host.host_line('stopped')} physics_calls={host.calls} "
               f"rows_stepped={host.stepped} rows_per_call={mean:.2f} "
-              f"batch_timeouts={host.waits}", flush=True)
+              f"batch_timeouts={host.waits} stepped_alone={host.singles}", flush=True)
     return 0
 
 
