@@ -190,6 +190,20 @@ def fast_odometry(data: bytes) -> Odometry | None:
     got = data[10 + plen] | (data[11 + plen] << 8)
     if _crc(data[1:10 + plen], _ODO_EXTRA) != got:
         return None
+    return _odometry(data, plen)
+
+
+def odometry_of_frame(frame: Frame) -> Odometry | None:
+    """The ODOMETRY of a frame :func:`scan_frames` accepted (checksum checked; with
+    signing, the caller checks the signature first), decoded without pymavlink; None for
+    another message or a MAVLink 1 frame."""
+    data = frame.data
+    if frame.msgid != _ODO_ID or data[0] != _V2:
+        return None
+    return _odometry(data, data[1])
+
+
+def _odometry(data: bytes, plen: int) -> Odometry:
     payload = data[10:10 + plen]
     if plen < _ODO_LEN:
         payload = payload + bytes(_ODO_LEN - plen)
@@ -233,5 +247,6 @@ HIL_ACTUATOR_CONTROLS = (_HIL_ID, _HIL_EXTRA)
 
 
 __all__ = ["Frame", "Junk", "JUNK_KINDS", "Odometry", "scan_frames", "frame_v2",
-           "odometry_payload", "fast_odometry", "fast_hil_actuator_controls",
+           "odometry_payload", "fast_odometry", "odometry_of_frame",
+           "fast_hil_actuator_controls",
            "hil_actuator_controls_payload", "HIL_ACTUATOR_CONTROLS"]

@@ -13,8 +13,12 @@ from protocol.framing import (
     fast_odometry,
     frame_v2,
     hil_actuator_controls_payload,
+    odometry_of_frame,
+    scan_frames,
 )
+from protocol.link import MavlinkLink, udp_socket
 from protocol.mavlink import M
+from protocol.signing import signing_timestamp
 
 
 def hil_frame(mav, time_usec, controls, mode, flags) -> bytes:
@@ -51,6 +55,33 @@ def test_fast_odometry_decodes_what_pymavlink_decodes():
     back = frames.state_from_odometry((o.x, o.y, o.z), o.q, (o.vx, o.vy, o.vz),
                                       (o.rollspeed, o.pitchspeed, o.yawspeed))
     np.testing.assert_allclose(back, x, atol=1e-5)  # float32 on the wire
+
+
+def test_a_signed_odometry_is_decoded_without_pymavlink_once_verified():
+    """Signed links (the default of quadswarm run) take the ODOMETRY fast path too, after
+    the signature check; fields equal pymavlink's; a bad signature never gets there."""
+    key = bytes(range(32))
+    x = np.array([3.0, -4.0, 50.0, 0.5, -0.2, 0.1, 0.9, 0.1, -0.3, 0.0, 0.01, -0.02, 0.3])
+    x[6:10] /= np.linalg.norm(x[6:10])
+    tel = pm.Telemetry()
+    mav = _mav(sysid=4, key=key)
+    mav.signing.timestamp = signing_timestamp()  # a new stream must be recent
+    data = tel.odometry(987654321, tel.convert(x)).pack(mav)
+    ref = _mav(255, 190).parse_buffer(data)[0]
+    link = MavlinkLink(udp_socket("127.0.0.1", 0), 255, 190, key=key)
+    try:
+        (frame,) = list(link.frames(data))
+        o = odometry_of_frame(frame)
+        assert o is not None and o.sysid == 4 and o.time_usec == ref.time_usec
+        for f in ("x", "y", "z", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed"):
+            assert getattr(o, f) == getattr(ref, f)
+        assert list(o.q) == list(ref.q)
+        forged = data[:-1] + bytes([data[-1] ^ 1])
+        assert list(link.frames(forged)) == []  # refused before any decoding
+    finally:
+        link.close()
+    hb = M.MAVLink_heartbeat_message(2, 0, 0, 0, 3, 3).pack(_mav())
+    assert odometry_of_frame(next(iter(scan_frames(hb)))) is None
 
 
 @pytest.mark.parametrize("mutate", [

@@ -36,7 +36,12 @@ from ground.control.agent import AircraftControl
 from ground.control.batch import normalised_controls
 from protocol import frames, ports
 from protocol import mavlink as pm
-from protocol.framing import HIL_ACTUATOR_CONTROLS, fast_odometry, hil_actuator_controls_payload
+from protocol.framing import (
+    HIL_ACTUATOR_CONTROLS,
+    fast_odometry,
+    hil_actuator_controls_payload,
+    odometry_of_frame,
+)
 from protocol.link import MavlinkLink, udp_socket
 from protocol.mavlink import M
 from protocol.params import PARAM_BY_NAME, param_id_text
@@ -175,7 +180,10 @@ class Agent:
                 if frame.sysid != target:
                     stats.mavlink_ignored += 1
                     continue
-                m = link.decode(frame)
+                # signed: the per-step message without pymavlink too, once verified
+                m = odometry_of_frame(frame) if not fast else None
+                if m is None:
+                    m = link.decode(frame)
                 if m is None:
                     continue
                 if pinned is None or moved:  # checked (with signing: authenticated) frame
