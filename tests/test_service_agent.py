@@ -388,3 +388,31 @@ def test_ground_refuses_an_unwritable_out_before_any_work(tmp_path, capsys):
                          str(tmp_path / "file" / "out"), "--quiet"])
     assert main_ground(args) == 2  # before the scenario is even loaded
     assert "not a writable directory" in capsys.readouterr().err
+
+
+def _pair_active_arrays(table, lo, hi, use, K, vd, b):
+    """The array expression pair_active was (the compiled pass must give its bits)."""
+    P, V = table[:, 0:3], table[:, 3:6]
+    e = P[lo] - P[hi]
+    vi, vj = V[lo] - vd, V[hi] - vd
+    t = e * (K * e + (vi + 0.5 * vi ** 3) - (vj + 0.5 * vj ** 3))
+    chi = t[..., 0] + t[..., 1] + t[..., 2]
+    return use & (chi < b + 1e-9 * (abs(b) + 1.0)), chi
+
+
+def test_the_compiled_pair_activity_equals_the_array_expression():
+    rng = np.random.default_rng(7)
+    K = np.array([0.25, 0.3, 0.2])
+    for n_swarm, local in ((6, [0, 3]), (24, list(range(24))), (100, list(range(50, 100)))):
+        table = np.zeros((n_swarm, 19))
+        table[:, 0:3] = rng.normal(0, 8, (n_swarm, 3))
+        table[:, 3:6] = rng.normal(0, 2, (n_swarm, 3))
+        lo, hi = pair_rows(np.array(local), n_swarm)
+        use = rng.random((len(local), n_swarm)) < 0.9
+        vd = rng.normal(0, 1, 3)
+        _, chi = _pair_active_arrays(table, lo, hi, use, K, vd, 0.0)
+        # thresholds at computed chis (plus the margin: the pair is just inside) and away
+        # from them: the same decisions
+        for b in (float(np.median(chi)), float(np.quantile(chi, 0.1)), 140.0, -5.0):
+            want, _ = _pair_active_arrays(table, lo, hi, use, K, vd, b)
+            assert np.array_equal(pair_active(table, lo, hi, use, K, vd, b), want)

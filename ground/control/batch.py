@@ -54,6 +54,32 @@ def _gather(table: np.ndarray, use_row: np.ndarray, c0: int) -> np.ndarray:
 
 
 @njit(**_JIT)
+def pair_chi_active(table: np.ndarray, p0: int, v0: int, lo: np.ndarray, hi: np.ndarray,
+                    use: np.ndarray, K: np.ndarray, vd: np.ndarray, thr: float) -> np.ndarray:
+    """(n, N) bool: ``use[i, j]`` and chi (26) of the pair's order-1 rows ``lo[i, j]``,
+    ``hi[i, j]`` of ``table`` (positions from column ``p0``, velocities from ``v0``) below
+    ``thr``; elementwise the same operations in the same order as the array expression
+    ``t = e (K e + (vi + vi^3 / 2) - (vj + vj^3 / 2))``, ``chi = t_x + t_y + t_z``. Pairs
+    outside ``use`` are not evaluated."""
+    n, m = use.shape
+    out = np.zeros((n, m), dtype=np.bool_)
+    for i in range(n):
+        for j in range(m):
+            if not use[i, j]:
+                continue
+            a, c = lo[i, j], hi[i, j]
+            chi = 0.0
+            for k in range(3):
+                e = table[a, p0 + k] - table[c, p0 + k]
+                vi = table[a, v0 + k] - vd[k]
+                vj = table[c, v0 + k] - vd[k]
+                t = e * (K[k] * e + (vi + 0.5 * vi ** 3) - (vj + 0.5 * vj ** 3))
+                chi = t if k == 0 else chi + t
+            out[i, j] = chi < thr
+    return out
+
+
+@njit(**_JIT)
 def round_masks(use: np.ndarray, chi: np.ndarray, b: float) -> tuple[np.ndarray, np.ndarray]:
     """After pass 1: which aircraft's derivative samples some local agent reads (a column
     of ``use & (chi < b)`` with any pair active), and which local agents publish theirs

@@ -40,7 +40,7 @@ from collections import Counter
 
 import numpy as np
 
-from ground.control.batch import BatchControl, normalised_controls
+from ground.control.batch import BatchControl, normalised_controls, pair_chi_active
 from ground.control.swarm import AT_Q, AT_SIZE, AT_THRUST, AT_YAWRATE, wire_setpoint
 from ground.service.agent import PHASE_SWITCH, Agent
 from ground.service.bus import SwarmBus
@@ -134,12 +134,11 @@ def pair_active(table: np.ndarray, lo: np.ndarray, hi: np.ndarray, use: np.ndarr
     aircraft in ``table`` (N, 19). ``lo``/``hi`` (n, N): the table rows of each pair's
     lower and higher id (:func:`pair_rows`): every pair is evaluated from its lower id's
     side, so both agents of a pair get the same bits. ``vd``: the reference velocity (3,)."""
-    P, V = table[:, PAYLOAD_POS], table[:, PAYLOAD_VEL]
-    e = P[lo] - P[hi]
-    vi, vj = V[lo] - vd, V[hi] - vd
-    t = e * (K * e + (vi + 0.5 * vi ** 3) - (vj + 0.5 * vj ** 3))
-    chi = t[..., 0] + t[..., 1] + t[..., 2]  # one order, whatever the array's shape
-    return use & (chi < b + 1e-9 * (abs(b) + 1.0))
+    # one compiled pass (ground.control.batch): the array expression made ~10 (n, N, 3)
+    # temporaries a step, most of a 100-aircraft ground's round 1
+    return pair_chi_active(table, PAYLOAD_POS.start, PAYLOAD_VEL.start, lo, hi, use,
+                           np.asarray(K, dtype=float), np.asarray(vd, dtype=float),
+                           b + 1e-9 * (abs(b) + 1.0))
 
 
 def pair_rows(rows: np.ndarray, n_swarm: int) -> tuple[np.ndarray, np.ndarray]:
