@@ -259,7 +259,8 @@ PARAMS: tuple[ParamDef, ...] = (
        0.0, FS_TIMEOUT_MAX_S, 0.5, above=True),
     _p("QS_FS_ACTION", "int", True, "", "failsafe action: 0 cut motors, 1 hover thrust",
        0, 1, 1),
-    _p("QS_RESEND_MS", "real", True, "ms", "lockstep: re-send interval of step telemetry",
+    _p("QS_RESEND_MS", "real", True, "ms", "lockstep: re-send interval of step telemetry "
+       "(at least; 4 x the ground's usual answer time when longer)",
        1.0, RESEND_MAX_MS, 20.0),
     _p("QS_IMU_ACC_STD", "real", True, "m/s^2", "HIGHRES_IMU accelerometer noise std",
        0.0, IMU_ACC_STD_MAX, 0.0),

@@ -277,6 +277,31 @@ def test_lockstep_resend_and_commands_for_other_steps(airframe):
     assert c.odometry(tk + DT_US).time_usec == tk + DT_US
 
 
+def test_a_slow_ground_is_not_asked_twice_a_step_but_a_lost_command_still_is(airframe):
+    """The re-send waits max(QS_RESEND_MS, 4 x the ground's usual answer time): a ground
+    that takes 40 ms a step (twice the default 20 ms) gets each step's telemetry once; a
+    command lost after that is still asked for again, ~4 x 40 ms later."""
+    c = airframe.client
+    assert c.arm().result == M.MAV_RESULT_ACCEPTED
+    m = c.odometry()
+    c.lockstep_run(5, HOVER)  # a quick ground first
+    base = c.param_get("QS_TX_RESEND")
+    m = c.odometry()
+    for _ in range(25):
+        time.sleep(0.04)
+        t = m.time_usec
+        c.actuators(t, HOVER)
+        m = c.wait("ODOMETRY", 3.0, lambda o, t=t: o.time_usec > t)
+    # the first steps still see the 20 ms interval while the average adapts
+    assert c.param_get("QS_TX_RESEND") - base <= 8
+    tk = m.time_usec
+    t0 = time.monotonic()
+    again = c.wait("ODOMETRY", 3.0, lambda o: o.time_usec == tk)  # no command: re-sent
+    waited = time.monotonic() - t0
+    assert 0.08 < waited < 0.4, waited
+    assert again.time_usec == tk
+
+
 def test_ground_contact_stays_down_and_keeps_reporting(airframe_factory):
     a = airframe_factory("--position", "0,0,0.5")
     c = a.client

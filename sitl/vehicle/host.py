@@ -356,7 +356,7 @@ class Host:
         for i, v in enumerate(self.vehicles):
             d = self.deadline[i]
             if v.lockstep and v.started:
-                d = min(d, v.last_emit_wall + v.resend_s)
+                d = min(d, v.last_emit_wall + v.resend_after())
             if self.is_pending[i]:
                 # its command came: on its own it would have stepped and sent its telemetry
                 # (no re-send due then); its duties wait for the batch, at most until the

@@ -78,12 +78,12 @@ class EventLoop:
             v.streams.idle_tick(v, now, v.resend_s)
             nxt = min(nxt, now + v.resend_s)
         elif v.lockstep:
-            due = v.last_emit_wall + v.resend_s
+            due = v.last_emit_wall + v.resend_after()
             if now >= due:
                 v.count("QS_TX_RESEND")
                 v.last_emit_wall = now
                 v.streams.resend_step(v)
-                due = now + v.resend_s
+                due = now + v.resend_after()
             nxt = min(nxt, due)
         else:
             if v.failsafe.due(v, now):
@@ -179,7 +179,7 @@ class EventLoop:
             if v.started and not v.lockstep:
                 v.step_realtime(now)
             if v.lockstep and v.started:
-                deadline = min(deadline, v.last_emit_wall + v.resend_s)
+                deadline = min(deadline, v.last_emit_wall + v.resend_after())
             if now >= deadline or not v.lockstep:
                 deadline = self._timers_guarded(now)
             nxt = deadline

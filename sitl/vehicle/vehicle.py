@@ -58,6 +58,8 @@ _REFUSED = {"garbage": "QS_RX_GARBAGE", "truncated": "QS_RX_TRUNC", "crc": "QS_R
             "unsigned": "QS_RX_UNSIGNED", "badsig": "QS_RX_BADSIG", "replay": "QS_RX_REPLAY"}
 RESOLVE_FIRST_WAIT_S = 0.5
 TX_ERRORS_LOGGED = 10  # the first few send errors are logged, all are counted
+#: lockstep re-send: this many times the ground's usual answer time at least (resend_after)
+RESEND_PATIENCE = 4.0
 
 
 class Airframe:
@@ -95,6 +97,8 @@ class Airframe:
         self.last_cmd_time_usec = -1
         self.rt_next = float("inf")  # real time: monotonic time of the next physics step
         self.last_cmd_wall = self.last_emit_wall = time.monotonic()
+        self.cmd_wait_s = 0.0  # lockstep: the ground's usual answer time (resend_after)
+        self.step_sent_wall = self.last_emit_wall  # ... measured from the step's telemetry
         #: lockstep: called with the vehicle instead of stepping its physics and sending the
         #: next step's telemetry; the caller (``sitl.vehicle.host``) then steps the physics
         #: and calls :meth:`on_physics` and :meth:`end_step`. None: stepped here at once.
@@ -221,7 +225,7 @@ class Airframe:
         now = time.monotonic()
         self.rt_next = now + self.body.dt
         self.last_cmd_wall = now
-        self.last_emit_wall = now
+        self.last_emit_wall = self.step_sent_wall = now
         self.streams.start(self.t_us)
         log.info("clock started at t=%.3f s (%s)", self.t_us / 1e6,
                  "lockstep" if self.lockstep else "real time")
@@ -264,7 +268,17 @@ class Airframe:
         self.commander.control()
         self.step_lockstep()
 
+    def resend_after(self) -> float:
+        """Lockstep: how long a step's telemetry waits for its command before it is sent
+        again: QS_RESEND_MS, or :data:`RESEND_PATIENCE` times the ground's usual answer
+        time when that is longer (a 100-aircraft ground takes tens of ms a step; asking
+        it twice a step only made it slower)."""
+        return max(self.resend_s, RESEND_PATIENCE * self.cmd_wait_s)
+
     def step_lockstep(self) -> None:
+        # the ground's answer time, averaged over ~10 steps (resend_after); from the step's
+        # first telemetry, not a re-send's
+        self.cmd_wait_s += 0.1 * (time.monotonic() - self.step_sent_wall - self.cmd_wait_s)
         if self.defer_step is not None:  # a host steps the physics of several vehicles at once
             self.defer_step(self)
             return
@@ -276,7 +290,7 @@ class Airframe:
         self.k += 1
         self.t_us = self.k * self.period_us
         self.streams.emit_step(self)
-        self.last_emit_wall = time.monotonic()
+        self.last_emit_wall = self.step_sent_wall = time.monotonic()
 
     def step_realtime(self, now: float) -> None:
         """The physics steps the wall clock has reached, at most 10 control periods per call
