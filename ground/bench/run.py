@@ -12,15 +12,17 @@ from __future__ import annotations
 import json
 import resource
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from ground.ops.launcher import DEFAULT_SPIN_US, Launcher
+from ground.ops.launcher import DEFAULT_SPIN_US, Launcher, airframes_per_process
 from ground.output.log import Log, read_log
 from ground.scenario.loader import load_scenario
 from ground.sim.fixed_step import run_fixed_step
+from sitl.pytest_plugin import free_base_port
 
 
 def _children_cpu() -> float:
@@ -28,14 +30,54 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
+class _RssSampler:
+    """The resident memory of every process a launcher started, summed, sampled every
+    ``period_s`` from /proc (the peak of the sums is the run's memory in all)."""
+
+    def __init__(self, la: Launcher, period_s: float = 0.25) -> None:
+        self.la = la
+        self.period_s = period_s
+        self.peak_kb = 0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self.stop.wait(self.period_s):
+            total = 0
+            for p in list(self.la.children.values()):
+                try:
+                    with open(f"/proc/{p.pid}/status") as f:
+                        for line in f:
+                            if line.startswith("VmRSS:"):
+                                total += int(line.split()[1])
+                                break
+                except OSError:
+                    continue
+            self.peak_kb = max(self.peak_kb, total)
+
+    def __enter__(self) -> _RssSampler:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join()
+
+
 def run_case(scenario: str, duration: float | None, out: Path,
-             spin_us: float = DEFAULT_SPIN_US) -> dict:
+             spin_us: float = DEFAULT_SPIN_US, per_process: int | str = 1) -> dict:
     s = load_scenario(scenario)
+    k = airframes_per_process(per_process, s.n_aircraft)
     cpu0 = _children_cpu()
     t0 = time.perf_counter()
-    la = Launcher(scenario, s.n_aircraft, out, duration=duration, quiet=True, spin_us=spin_us)
-    la.start()
-    rc = la.wait()
+    t0_unix = time.time()
+    # free ports: another run on the machine may hold the default ones
+    la = Launcher(scenario, s.n_aircraft, out, duration=duration, quiet=True, spin_us=spin_us,
+                  airframes_per_process=k, timeout_s=3600,
+                  base_port=free_base_port(s.n_aircraft))
+    with _RssSampler(la) as rss:
+        la.start()
+        rc = la.wait()
     rep = la.report()
     wall = time.perf_counter() - t0
     cpu = _children_cpu() - cpu0
@@ -43,11 +85,20 @@ def run_case(scenario: str, duration: float | None, out: Path,
         raise RuntimeError(f"{scenario}: {rep['reason']}")
     summ = json.loads((out / "summary.json").read_text())
     sim = summ["duration_s"]
+    n_proc = -(-s.n_aircraft // k)
     return {
-        "case": f"{scenario}, lockstep, N={s.n_aircraft}" + ("" if spin_us else ", no spin"),
-        "n_aircraft": s.n_aircraft, "spin_us": spin_us,
+        "case": f"{scenario}, lockstep, N={s.n_aircraft}, K={k}" + (
+            "" if spin_us else ", no spin"),
+        "n_aircraft": s.n_aircraft, "spin_us": spin_us, "airframes_per_process": k,
+        "airframe_processes": n_proc,
         "sim_s": sim, "loop_wall_s": summ["loop_wall_s"], "total_wall_s": wall,
         "sim_s_per_wall_s": sim / summ["loop_wall_s"],
+        "startup_to_first_step_s": summ["loop_start_unix_s"] - t0_unix,
+        "peak_rss_all_processes_mb": rss.peak_kb / 1024,
+        "ground_peak_rss_mb": summ["peak_rss_flight_kb"] / 1024,
+        "rss_per_vehicle_mb": (rss.peak_kb - summ["peak_rss_flight_kb"]) / 1024
+        / s.n_aircraft,
+        "collision": summ["collision"], "min_separation_m": summ["min_separation_m"],
         "latency_median_us": summ["command_latency_us"]["median"],
         "latency_p99_us": summ["command_latency_us"]["p99"],
         "ground_cpu_s": summ["ground_cpu_s"], "airframes_cpu_s": cpu - summ["ground_cpu_s"],
@@ -118,9 +169,13 @@ def wakeup_cost(n: int = 5000) -> dict:
 
 
 def bench_run(quick: bool = False) -> dict:
+    """Every figure of docs/performance.md's distributed table in one run (issue 14's
+    acceptance: paper N = 6, sphere-24, sphere-100 over 20 s with its memory, start-up and
+    the difference to the in-process run)."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         paper_dur = 10.0 if quick else None
+        sphere_dur = 3.0 if quick else 20.0
         out = Path(tmp) / "paper"
         row = run_case("paper", paper_dur, out)
         row["max_position_difference_to_in_process_m"] = max_difference_to_in_process(
@@ -128,28 +183,45 @@ def bench_run(quick: bool = False) -> dict:
         rows.append(row)
         # the same run with every process blocking for its datagrams (--spin-us 0)
         rows.append(run_case("paper", paper_dur, Path(tmp) / "paper-block", spin_us=0.0))
+        rows.append(run_case("paper", paper_dur, Path(tmp) / "paper-auto", per_process="auto"))
         for n in (12, 24):
-            rows.append(run_case(f"sphere-{n}", 3.0 if quick else 20.0, Path(tmp) / f"s{n}"))
-    print(f"{'case':<41} {'sim s':>7} {'loop s':>7} {'sim/wall':>9} {'lat med':>8} "
+            rows.append(run_case(f"sphere-{n}", sphere_dur, Path(tmp) / f"s{n}",
+                                 per_process="auto"))
+        out = Path(tmp) / "s100"
+        row = run_case("sphere-100", sphere_dur, out, per_process="auto")
+        row["max_position_difference_to_in_process_m"] = max_difference_to_in_process(
+            out, "sphere-100")
+        rows.append(row)
+    print(f"{'case':<44} {'sim s':>6} {'loop s':>7} {'sim/wall':>8} {'lat med':>8} "
           f"{'lat p99':>8} {'ground cpu':>10} {'airframes cpu':>13} {'zenoh/step':>10}")
     for r in rows:
-        print(f"{r['case']:<41} {r['sim_s']:>7.1f} {r['loop_wall_s']:>7.1f} "
-              f"{r['sim_s_per_wall_s']:>9.2f} {r['latency_median_us']:>7.0f}u "
+        print(f"{r['case']:<44} {r['sim_s']:>6.1f} {r['loop_wall_s']:>7.1f} "
+              f"{r['sim_s_per_wall_s']:>8.2f} {r['latency_median_us']:>7.0f}u "
               f"{r['latency_p99_us']:>7.0f}u {r['ground_cpu_s']:>10.1f} "
               f"{r['airframes_cpu_s']:>13.1f} {r['zenoh_samples_per_step']:>10.1f}")
-    print(f"paper: max position difference to the in-process fixed-step run over "
-          f"{rows[0]['sim_s']:.0f} s: {rows[0]['max_position_difference_to_in_process_m']:.3g} m")
+    print(f"\n{'case':<44} {'start-up s':>10} {'peak RSS MB':>11} {'ground MB':>9} "
+          f"{'MB/vehicle':>10} {'processes':>9} {'min sep m':>9} {'collision':>9}")
+    for r in rows:
+        print(f"{r['case']:<44} {r['startup_to_first_step_s']:>10.1f} "
+              f"{r['peak_rss_all_processes_mb']:>11.0f} {r['ground_peak_rss_mb']:>9.0f} "
+              f"{r['rss_per_vehicle_mb']:>10.1f} {r['airframe_processes'] + 1:>9d} "
+              f"{r['min_separation_m']:>9.3f} {str(r['collision']):>9}")
+    for r in rows:
+        if "max_position_difference_to_in_process_m" in r:
+            print(f"{r['case']}: max position difference to the in-process fixed-step run "
+                  f"over {r['sim_s']:.0f} s: {r['max_position_difference_to_in_process_m']:.3g}"
+                  f" m")
     wake = wakeup_cost(500 if quick else 5000)
     print(f"one UDP datagram on loopback costs its sender "
           f"{wake['send_to_sleeping_process_us']:.1f} us when the receiver sleeps in poll(), "
           f"{wake['send_to_awake_process_us']:.1f} us when it is awake (median); a lockstep "
-          f"step wakes every airframe and the ground")
+          f"step wakes every airframe process and the ground")
     for r in rows:
         steps = r["sim_s"] * 250.0
         r["ground_cpu_ms_per_step"] = 1e3 * r["ground_cpu_s"] / steps
         r["airframes_cpu_ms_per_step"] = 1e3 * r["airframes_cpu_s"] / steps
-        print(f"{r['case']}: CPU per control step (start-up included): ground "
-              f"{r['ground_cpu_ms_per_step']:.2f} ms, airframes "
+        print(f"{r['case']}: CPU per control step (start-up included; spinning counts): "
+              f"ground {r['ground_cpu_ms_per_step']:.2f} ms, airframes "
               f"{r['airframes_cpu_ms_per_step']:.2f} ms; wall {1e3 * r['loop_wall_s'] / steps:.2f}"
               f" ms")
     return {"rows": rows, "wakeup": wake}
