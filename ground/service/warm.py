@@ -80,6 +80,9 @@ def warm_lockstep_kernels(scenario, controller: str, references: LocalReferences
     rotors, _sat = bc.command(X, T, use, eta, psi)
     normalised_controls(rotors, np.ones(1), np.zeros(1, dtype=bool))
     bc.attitude(X, T, use, eta, psi, np.zeros((1, 3)))
+    from ground.service.lockstep import pair_active, pair_rows  # the round-1 pair test
+
+    pair_active(T, *pair_rows(np.array([0]), 2), use, bc.params.K, eta[0, 1], bc.b)
 
 
 __all__ = ["warm_kernels", "warm_lockstep_kernels", "warm_records_kernels"]
