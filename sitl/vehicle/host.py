@@ -40,7 +40,7 @@ import numpy as np
 from protocol.link import MavlinkLink
 from protocol.ports import MAX_INSTANCE
 from sitl.vehicle.config import AirframeConfig
-from sitl.vehicle.loop import RECV_SIZE, EventLoop, Shutdown, stopped_by_signals
+from sitl.vehicle.loop import RECV_SIZE, EventLoop, Shutdown, stopped_by_signals, wait_then_drain
 from sitl.vehicle.physics import BodyRows, advance_rows, compile_rows
 from sitl.vehicle.sched import set_scheduling
 from sitl.vehicle.vehicle import Airframe
@@ -250,16 +250,8 @@ class Host:
             self.stepped += len(rows)
         for i in pending:
             v = self.vehicles[i]
-            try:
-                if i in outcome:
-                    v.on_physics(outcome[i])
-                v.end_step()
-                self._recount(i, v.t_us)
-            except Shutdown:
-                raise
-            except Exception:  # as a datagram's error on its own: logged, counted
-                log.exception("error ending the step of sysid %s", v.sysid)
-                v.counters["QS_RX_BAD"] += 1
+            self._end_step(i, (lambda v=v, o=outcome[i]: v.on_physics(o)) if i in outcome
+                           else None)
 
     def step_one(self, i: int) -> None:
         """Step pending vehicle ``i`` alone (its own ``advance``: the same bits), leaving the
@@ -273,13 +265,21 @@ class Host:
         if not self.pending_at[t]:
             del self.pending_at[t]
         self.singles += 1
+        self._end_step(i, lambda: v.physics(v.nsub))
+
+    def _end_step(self, i: int, physics) -> None:
+        """Vehicle ``i``'s step after its physics (``physics()`` first when given): the
+        clock, the next telemetry, the step counts; an error there is logged and counted
+        as a datagram's error on its own would be, never the end of the host."""
+        v = self.vehicles[i]
         try:
-            v.physics(v.nsub)
+            if physics is not None:
+                physics()
             v.end_step()
             self._recount(i, v.t_us)
         except Shutdown:
             raise
-        except Exception:  # as a datagram's error on its own: logged, counted
+        except Exception:  # noqa: BLE001 - one vehicle's error must not stop the others
             log.exception("error ending the step of sysid %s", v.sysid)
             v.counters["QS_RX_BAD"] += 1
 
@@ -397,16 +397,7 @@ class Host:
             nxt = min(self.next_due, tick)
             if self.pending:
                 nxt = min(nxt, self.batch_t0 + BATCH_WAIT_S)
-            wait = nxt - time.monotonic()
-            if self.lockstep:
-                self.drain(max(0.0, wait))  # nothing to pace (as EventLoop.run)
-            elif wait > 0.002:
-                self.drain(wait - 0.0015)
-            elif wait > 0:
-                time.sleep(wait)  # real-time pacing: poll()'s milliseconds are too coarse
-                self.drain(0)
-            else:
-                self.drain(0)
+            wait_then_drain(self.drain, nxt - time.monotonic(), self.lockstep)
 
 
 def run_host(cfgs: list[AirframeConfig]) -> int:

@@ -18,7 +18,7 @@ import os
 import select
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 from protocol.link import RESOLVE_RETRY_S, MavlinkLink
@@ -185,18 +185,23 @@ class EventLoop:
             nxt = deadline
             if v.started and not v.lockstep:
                 nxt = min(nxt, v.next_tick_wall())
-            wait = nxt - time.monotonic()
-            if v.lockstep:
-                # nothing to pace: wake on the next command at once (a blind sleep before a
-                # wall-clock duty would hold the whole swarm's step up)
-                self.drain(max(0.0, wait))
-            elif wait > 0.002:
-                self.drain(wait - 0.0015)
-            elif wait > 0:
-                time.sleep(wait)  # real-time pacing: poll()'s milliseconds are too coarse
-                self.drain(0)
-            else:
-                self.drain(0)
+            wait_then_drain(self.drain, nxt - time.monotonic(), v.lockstep)
 
 
-__all__ = ["EventLoop", "Shutdown", "RECV_SIZE", "stopped_by_signals"]
+def wait_then_drain(drain: Callable[[float], None], wait: float, lockstep: bool) -> None:
+    """Wait ``wait`` s for input and handle it (``drain(timeout)``). Lockstep: nothing to
+    pace, wake on the next command at once (a blind sleep before a wall-clock duty would
+    hold the whole swarm's step up). Real time: poll until the last 1.5 ms, then sleep:
+    poll()'s milliseconds are too coarse for the pacing."""
+    if lockstep:
+        drain(max(0.0, wait))
+    elif wait > 0.002:
+        drain(wait - 0.0015)
+    elif wait > 0:
+        time.sleep(wait)
+        drain(0)
+    else:
+        drain(0)
+
+
+__all__ = ["EventLoop", "Shutdown", "RECV_SIZE", "stopped_by_signals", "wait_then_drain"]
