@@ -117,6 +117,36 @@ def encode_state(aircraft_id: int, sequence: int, time_s: float, order: int, fla
                      x[6], x[7], x[8], x[9], x[10], x[11], x[12])
 
 
+def state_records(aircraft_ids, sequences, times_s, order: int, flags, X: np.ndarray,
+                  acceleration: np.ndarray | None = None,
+                  jerk: np.ndarray | None = None) -> np.ndarray:
+    """The payloads of many aircraft at once as ``STATE_DTYPE`` records (``tobytes()`` of
+    record i is :func:`encode_state` of row i, byte for byte): 13-state rows ``X`` (m, 13),
+    ``acceleration``/``jerk`` rows (m, 3) for orders 2 and 3. One numpy pass instead of a
+    ``struct`` call per aircraft (a ground process's round)."""
+    rec = np.empty(X.shape[0], dtype=STATE_DTYPE)
+    rec["magic"] = MAGIC
+    rec["version"] = VERSION
+    rec["order"] = order
+    rec["flags"] = flags
+    rec["aircraft_id"] = aircraft_ids
+    rec["sequence"] = sequences
+    rec["time_s"] = times_s
+    d = rec["data"]
+    d[:, PAYLOAD_POS] = X[:, 0:3]
+    d[:, PAYLOAD_VEL] = X[:, 3:6]
+    d[:, PAYLOAD_ACC] = acceleration if order >= 2 else math.nan
+    d[:, PAYLOAD_JERK] = jerk if order >= 3 else math.nan
+    d[:, PAYLOAD_QUAT.start:] = X[:, 6:13]
+    return rec
+
+
+def split_records(rec: np.ndarray) -> list[bytes]:
+    """The payload bytes of each record of :func:`state_records`."""
+    buf = rec.tobytes()
+    return [buf[i:i + PAYLOAD_SIZE] for i in range(0, len(buf), PAYLOAD_SIZE)]
+
+
 @dataclass(slots=True)
 class StateSample:
     """One aircraft's state at one control step (payload version 1). ``data`` holds the 19

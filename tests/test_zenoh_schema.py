@@ -14,7 +14,10 @@ from protocol.zenoh_schema import (
     aircraft_id_of,
     alive_key,
     decode_fields,
+    encode_state,
+    split_records,
     state_key,
+    state_records,
     status_key,
 )
 
@@ -79,3 +82,22 @@ def test_keys():
     assert aircraft_id_of("quadswarm/demo/aircraft/17/state") == 17
     with pytest.raises(PayloadError):
         aircraft_id_of("quadswarm/demo/status")
+
+
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_state_records_are_encode_state_byte_for_byte(order):
+    """A round's samples encoded in one pass are the per-aircraft payloads, bit for bit
+    (NaN acceleration and jerk beyond the order, -0.0 and denormals kept)."""
+    rng = np.random.default_rng(order)
+    X = rng.normal(size=(7, 13))
+    X[0, 2] = -0.0
+    X[1, 5] = 5e-324
+    A = rng.normal(size=(7, 3))
+    J = rng.normal(size=(7, 3))
+    ids, seqs = list(range(3, 10)), [11 + i for i in range(7)]
+    times, flags = [0.044 + 1e-3 * i for i in range(7)], [i % 8 for i in range(7)]
+    rec = state_records(ids, seqs, times, order, flags, X, A if order >= 2 else None,
+                        J if order >= 3 else None)
+    want = [encode_state(ids[i], seqs[i], times[i], order, flags[i], X[i], A[i], J[i])
+            for i in range(7)]
+    assert split_records(rec) == want

@@ -49,7 +49,14 @@ from ground.service.records import Records
 from ground.service.references import LocalReferences
 from ground.sim.fixed_step import attitude_lead
 from protocol.params import AUTOPILOT_PARAMS
-from protocol.zenoh_schema import PAYLOAD_FLOATS, PAYLOAD_POS, PAYLOAD_VEL, decode_fields
+from protocol.zenoh_schema import (
+    PAYLOAD_FLOATS,
+    PAYLOAD_POS,
+    PAYLOAD_VEL,
+    decode_fields,
+    split_records,
+    state_records,
+)
 from sitl.autopilot import (
     AP_ATTITUDE,
     SAT_CLAMP,
@@ -70,6 +77,8 @@ log = logging.getLogger("quadswarm.ground")
 #: steps ahead of the current one a sample may be for: a genuine agent of another process
 #: cannot finish step k without this process's step-k samples, so it is at most one ahead
 STEP_WINDOW = 8
+#: samples published together from which one numpy pass beats a ``struct`` call each
+BATCH_MIN = 4
 #: the default wall-clock time a lockstep step may wait without progress, s
 STEP_TIMEOUT_S = 10.0
 #: conflicting samples kept for the summary (the first ones; all are counted)
@@ -213,14 +222,58 @@ class Lockstep:
         agent.round = 1
         self.n_telemetry += 1
         self.spin_until = agent.t_rx + self.spin_s
-        self._publish(agent, 1)
+        self._publish([agent], 1, agent.state[None, :])
 
-    def _publish(self, agent: Agent, order: int) -> None:
-        """Publish the agent's sample of ``order`` and take it into the table at once
-        (no echo back through :meth:`SwarmBus.drain`: it would be a duplicate)."""
-        payload = agent.sample(order)
-        self.bus.publish(payload, agent.aircraft_id, echo=False)
-        self.on_fields([decode_fields(payload)], own=True)
+    def _publish_round(self, order: int) -> None:
+        """Round ``order``'s samples of the agents that publish derivatives this step."""
+        agents = [a for a, p in zip(self.agents, self.publish, strict=True) if p]
+        if not agents:
+            return
+        rows = [i for i, p in enumerate(self.publish) if p]
+        self._publish(agents, order, self.X[rows], np.array([a.acc for a in agents]),
+                      np.array([a.jerk for a in agents]) if order >= 3 else None)
+
+    def _publish(self, agents: list[Agent], order: int, X: np.ndarray,
+                 acc: np.ndarray | None = None, jerk: np.ndarray | None = None) -> None:
+        """Publish the samples of ``order`` of ``agents`` (states ``X``, their rows) and
+        take them into the tables at once (no echo back through :meth:`SwarmBus.drain`: it
+        would be a duplicate). A round's many samples are encoded in one pass
+        (``state_records``) and their rows go into the table from the same records."""
+        publish = self.bus.publish
+        if len(agents) < BATCH_MIN:
+            for a in agents:
+                payload = a.sample(order)
+                publish(payload, a.aircraft_id, echo=False)
+                self.on_fields([decode_fields(payload)], own=True)
+            return
+        rec = state_records([a.aircraft_id for a in agents], [a.step for a in agents],
+                            [a.time_s for a in agents], order, [a.flags for a in agents],
+                            X, acc, jerk)
+        payloads = split_records(rec)
+        for a, payload in zip(agents, payloads, strict=True):
+            publish(payload, a.aircraft_id, echo=False)
+        rows = rec["data"]
+        rows[:, 3 * order + 3:12] = 0.0  # derivatives not sent: never read (Remark 4.2)
+        n = self.n
+        step = self.step
+        heard = self.members.heard
+        for a, payload, row in zip(agents, payloads, rows, strict=True):
+            k = a.aircraft_id - 1
+            seq = a.step
+            tab = self.tables.get(seq) if 0 <= k < n and step <= seq <= step + STEP_WINDOW \
+                else None
+            if tab is None or tab[1][k] != order - 1:
+                # No table of the step yet, outside the window, or a row that holds more than
+                # our own sample of the order before (someone else's): as a sample on its
+                # own (its checks and counts). A row at order - 1 is ours: our order-1 sample
+                # replaces anyone's, and anyone's of a higher order leaves it above.
+                self.on_fields([decode_fields(payload)], own=True)
+                continue
+            T, have, taken = tab
+            T[k] = row  # the same bits as the payload's
+            have[k] = order
+            taken[k] = payload  # kept for the one-sample rule (on_fields)
+            heard(a.aircraft_id)
 
     def on_fields(self, got: list[tuple], own: bool = False) -> None:
         """Samples into the table of their step, one per (aircraft, step, order)
@@ -247,6 +300,8 @@ class Lockstep:
             if had:
                 m = 3 * min(order, had) + 3  # the fields both samples carry
                 old = taken[k]
+                if isinstance(old, bytes):  # one of ours (_publish)
+                    old = decode_fields(old)[5]
                 if floats[:m] != old[:m] or floats[12:] != old[12:]:
                     self._conflict(aid, seq, order)
                     if not own:
@@ -338,8 +393,7 @@ class Lockstep:
                 for i, a in enumerate(agents):
                     a.acc = acc[i]
                     a.round = 2
-                    if self.publish[i]:
-                        self._publish(a, 2)
+                self._publish_round(2)
                 self.round = 2
                 self.t_progress = time.monotonic()
             elif self.round == 2:
@@ -349,8 +403,7 @@ class Lockstep:
                 for i, a in enumerate(agents):
                     a.jerk = jerk[i]
                     a.round = 3
-                    if self.publish[i]:
-                        self._publish(a, 3)
+                self._publish_round(3)
                 self.round = 3
                 self.t_progress = time.monotonic()
             else:

@@ -296,6 +296,8 @@ class GroundService:
                 for m in msgs:
                     self._on_mavlink(agent, m)
         _arrived, departed = self.bus.membership_changes()
+        if not departed:
+            return
         # Once every agent here has reached the last step, the others leaving is the end of
         # the run (a process that finished first), not a departure in flight.
         flown = all(a.done or a.time_s >= self.duration - 1e-9 for a in self.agents)
