@@ -179,13 +179,16 @@ class Odometry:
         return self.sysid
 
 
-def fast_odometry(data: bytes) -> Odometry | None:
-    """An unsigned MAVLink 2 datagram holding exactly one valid ODOMETRY, decoded without
-    pymavlink; None for anything else (the caller then uses the full parser)."""
-    if len(data) < 12 or data[0] != _V2 or data[2] != 0:
+def fast_odometry(data: bytes, signed: bool = False) -> Odometry | None:
+    """An unsigned (``signed``: a signed) MAVLink 2 datagram holding exactly one ODOMETRY
+    with a valid checksum, decoded without pymavlink; None for anything else (the caller
+    then uses the full parser). A signed frame's signature is not checked here: the caller
+    checks it (``StreamVerifier.check`` of the datagram) before it takes the message."""
+    if len(data) < 12 or data[0] != _V2 or data[2] != (1 if signed else 0):
         return None
     plen = data[1]
-    if len(data) != 12 + plen or (data[7] | (data[8] << 8) | (data[9] << 16)) != _ODO_ID:
+    if len(data) != (25 if signed else 12) + plen or (
+            data[7] | (data[8] << 8) | (data[9] << 16)) != _ODO_ID:
         return None
     got = data[10 + plen] | (data[11 + plen] << 8)
     if _crc(data[1:10 + plen], _ODO_EXTRA) != got:
@@ -216,15 +219,18 @@ def _odometry(data: bytes, plen: int) -> Odometry:
     return o
 
 
-def fast_hil_actuator_controls(data: bytes) -> tuple | None:
-    """The fields of an unsigned MAVLink 2 datagram holding exactly one valid
-    HIL_ACTUATOR_CONTROLS (``(time_usec, flags, 16 controls, mode)``, wire order), decoded
-    without pymavlink or :func:`scan_frames`; None for anything else (the airframe's
-    per-step message; the caller then takes the full path)."""
-    if len(data) < 12 or data[0] != _V2 or data[2] != 0:
+def fast_hil_actuator_controls(data: bytes, signed: bool = False) -> tuple | None:
+    """The fields of an unsigned (``signed``: a signed) MAVLink 2 datagram holding exactly
+    one HIL_ACTUATOR_CONTROLS with a valid checksum (``(time_usec, flags, 16 controls,
+    mode)``, wire order), decoded without pymavlink or :func:`scan_frames`; None for
+    anything else (the airframe's per-step message; the caller then takes the full path).
+    A signed frame's signature is the caller's to check (``StreamVerifier.check``) before
+    it uses the fields."""
+    if len(data) < 12 or data[0] != _V2 or data[2] != (1 if signed else 0):
         return None
     plen = data[1]
-    if len(data) != 12 + plen or (data[7] | (data[8] << 8) | (data[9] << 16)) != _HIL_ID:
+    if len(data) != (25 if signed else 12) + plen or (
+            data[7] | (data[8] << 8) | (data[9] << 16)) != _HIL_ID:
         return None
     if _crc(data[1:10 + plen], _HIL_EXTRA) != data[10 + plen] | (data[11 + plen] << 8):
         return None

@@ -110,8 +110,12 @@ def encode_state(aircraft_id: int, sequence: int, time_s: float, order: int, fla
     """The version-1 payload of a paper 13-state ``x`` (position, velocity, quaternion,
     rates: the ``sitl.model.state`` layout) and, for orders 2 and 3, its acceleration and
     jerk — without building a :class:`StateSample` (the ground service's per-step path)."""
-    a = acceleration if order >= 2 else _NAN3
-    j = jerk if order >= 3 else _NAN3
+    if isinstance(x, np.ndarray):  # Python floats pack faster than numpy scalars
+        x = x.tolist()
+    a = acceleration.tolist() if isinstance(acceleration, np.ndarray) else acceleration
+    j = jerk.tolist() if isinstance(jerk, np.ndarray) else jerk
+    a = a if order >= 2 else _NAN3
+    j = j if order >= 3 else _NAN3
     return _FMT.pack(MAGIC, VERSION, order, flags, aircraft_id, sequence, time_s,
                      x[0], x[1], x[2], x[3], x[4], x[5], a[0], a[1], a[2], j[0], j[1], j[2],
                      x[6], x[7], x[8], x[9], x[10], x[11], x[12])
@@ -139,6 +143,12 @@ def state_records(aircraft_ids, sequences, times_s, order: int, flags, X: np.nda
     d[:, PAYLOAD_JERK] = jerk if order >= 3 else math.nan
     d[:, PAYLOAD_QUAT.start:] = X[:, 6:13]
     return rec
+
+
+def payload_floats(payload: bytes) -> tuple[float, ...]:
+    """The 19 floats of a payload this process encoded (no checks: see
+    :func:`decode_fields` for anyone else's)."""
+    return _FMT.unpack(payload)[7:]
 
 
 def split_records(rec: np.ndarray) -> list[bytes]:

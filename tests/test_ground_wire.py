@@ -174,3 +174,48 @@ def test_buffered_run_statistics_equal_a_direct_computation():
                     best = (d, i + 1, int(ids[j]), float(t[k]))
     assert st.seen[1:] == best[1:]
     assert st.seen[0] == pytest.approx(best[0], rel=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["odometry", "hil"])
+def test_signed_datagram_fast_paths_take_one_signed_frame_only(kind):
+    """The signed fast paths (ground: ODOMETRY, airframe: HIL_ACTUATOR_CONTROLS) decode a
+    datagram that is exactly one signed frame with a valid checksum, the same fields as
+    pymavlink, and refuse unsigned frames, truncations, extra bytes and bad checksums (the
+    full path then counts them). The signature is the caller's to check: a datagram with a
+    forged signature decodes here and is refused by the link's verifier."""
+    key = bytes(range(32))
+    mav = _mav(sysid=4, key=key)
+    mav.signing.timestamp = signing_timestamp()
+    if kind == "odometry":
+        tel = pm.Telemetry()
+        x = np.array([3.0, -4.0, 50.0, 0.5, -0.2, 0.1, 0.9, 0.1, -0.3, 0.0, 0.01, -0.02, 0.3])
+        x[6:10] /= np.linalg.norm(x[6:10])
+        data = tel.odometry(987654321, tel.convert(x)).pack(mav)
+        fast = fast_odometry
+        unsigned = tel.odometry(987654321, tel.convert(x)).pack(_mav(sysid=4))
+    else:
+        data = hil_frame(mav, 123456, [0.25, 0.5, 0.75, 1.0], pm.MODE_ARMED, pm.FLAG_LOCKSTEP)
+        fast = fast_hil_actuator_controls
+        unsigned = hil_frame(_mav(sysid=4), 123456, [0.25, 0.5, 0.75, 1.0], pm.MODE_ARMED,
+                             pm.FLAG_LOCKSTEP)
+    got = fast(data, True)
+    ref = _mav(255, 190).parse_buffer(data)[0]
+    if kind == "odometry":
+        assert got.time_usec == ref.time_usec and list(got.q) == list(ref.q)
+        assert (got.x, got.vy, got.yawspeed) == (ref.x, ref.vy, ref.yawspeed)
+    else:
+        assert got[0] == ref.time_usec and list(got[2:6]) == list(ref.controls[:4])
+    assert fast(data) is None  # a signed frame is not an unsigned one
+    assert fast(unsigned, True) is None  # nor the other way round
+    assert fast(data[:-1], True) is None
+    assert fast(data + b"\x00", True) is None
+    assert fast(data[:12] + bytes([data[12] ^ 0xFF]) + data[13:], True) is None  # checksum
+    link = MavlinkLink(udp_socket("127.0.0.1", 0), 255, 190, key=key)
+    try:
+        forged = data[:-1] + bytes([data[-1] ^ 1])
+        assert fast(forged, True) is not None  # the checksum does not cover the signature
+        assert link.verifier.check(forged, True, forged[5], forged[6]) == "badsig"
+        assert link.verifier.check(data, True, data[5], data[6]) is None
+        assert link.verifier.check(data, True, data[5], data[6]) == "replay"
+    finally:
+        link.close()

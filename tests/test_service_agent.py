@@ -122,15 +122,21 @@ def test_signed_link_checks_the_hash_before_the_timestamp(scenario):
     forger.mav.signing.timestamp = signing_timestamp() + 10**9
     forger.set_default_peer(agent.link.sock.getsockname())
     forger.send(pm.heartbeat(False, M.MAV_STATE_STANDBY))
-    air.send(_odometry(4000))  # signed: takes the full path
+    forger.send(_odometry(4000))  # one signed ODOMETRY: the fast path, refused by its hash
+    genuine = air.pack(_odometry(4000))
+    air.send_bytes(genuine)  # signed, alone in its datagram: the fast path once verified
     got = _receive(agent, 1)
+    air.send_bytes(genuine)  # the same frame again: a replay
+    time.sleep(0.05)
+    got += agent.receive()
     plain = MavlinkLink(air.sock, air.mav.srcSystem, 1)  # the airframe's address, unsigned
     plain.set_default_peer(agent.link.sock.getsockname())
     plain.send(_odometry(8000))  # unsigned while signing is on
     time.sleep(0.05)
     got += agent.receive()
     assert [m.get_type() for m in got] == ["ODOMETRY"] and got[0].time_usec == 4000
-    assert agent.link.rx_refused["badsig"] == 1 and agent.link.rx_refused["unsigned"] == 1
+    assert agent.link.rx_refused["badsig"] == 2 and agent.link.rx_refused["unsigned"] == 1
+    assert agent.link.rx_refused["replay"] == 1
     assert agent.peer == air.sock.getsockname()  # pinned by the authenticated frame only
     # what the agent sends is signed and takes one sequence number per frame
     agent.time_usec = 4000

@@ -19,9 +19,10 @@ heterogeneous swarms work), takes ODOMETRY as its state (NED/FRD -> the paper's 
 attitude setpoint; its ``time_boot_ms`` is the step's ``time_usec // 1000``, which is how
 the vehicle knows the step it answers). Message semantics: ``docs/protocol.md``.
 
-Unsigned datagrams holding one ODOMETRY take the fast path
-(:func:`protocol.framing.fast_odometry`); everything else goes through the link's checked
-frames (checksum, then the signature hash before its timestamp) and pymavlink's decoder.
+Datagrams holding one ODOMETRY take the fast path (:func:`protocol.framing.fast_odometry`;
+signed: the link's verifier checks the datagram's signature hash, then its timestamp);
+everything else goes through the link's checked frames (checksum, then the signature)
+and pymavlink's decoder.
 """
 
 from __future__ import annotations
@@ -149,12 +150,15 @@ class Agent:
             self.link.send_bytes(frame)
 
     def receive(self) -> list:
-        """Every message from our airframe waiting on the socket (module docstring)."""
+        """Every message from our airframe waiting on the socket (module docstring). In
+        lockstep the read stops at the first ODOMETRY: the step's telemetry is in, and
+        anything behind it waits for the next poll (saves a read that finds nothing)."""
         out = []
         link = self.link
         stats = self.stats
         target = self.aircraft_id
-        fast = link.verifier is None
+        verifier = link.verifier
+        fast = verifier is None
         while True:
             got = link.recv()
             if got is None:
@@ -165,23 +169,36 @@ class Agent:
             if moved and fast:
                 stats.wrong_address += 1  # unsigned: never re-points the link
                 continue
-            if fast:
-                odo = fast_odometry(data)  # the per-step message, without pymavlink
-                if odo is not None:
-                    if odo.sysid != target:
-                        stats.mavlink_ignored += 1
+            # the per-step message without pymavlink or the frame scan (signed: verified
+            # first, as the link's checked frames are)
+            odo = fast_odometry(data, not fast)
+            if odo is not None:
+                if not fast:
+                    why = verifier.check(data, True, odo.sysid, data[6])
+                    if why is not None:
+                        link.refuse(why)
+                        if moved:
+                            stats.wrong_address += 1
                         continue
-                    if pinned is None:
-                        link.set_default_peer(pinned := addr)
-                    stats.mavlink_rx += 1
-                    out.append(odo)
+                if odo.sysid != target:
+                    stats.mavlink_ignored += 1
+                    if moved:
+                        stats.wrong_address += 1
                     continue
+                if pinned is None or moved:
+                    if moved:
+                        stats.repointed += 1
+                    link.set_default_peer(addr)
+                stats.mavlink_rx += 1
+                out.append(odo)
+                if self.lockstep:
+                    return out
+                continue
             for frame in link.frames(data):
                 if frame.sysid != target:
                     stats.mavlink_ignored += 1
                     continue
-                # signed: the per-step message without pymavlink too, once verified
-                m = odometry_of_frame(frame) if not fast else None
+                m = odometry_of_frame(frame)  # several frames in one datagram
                 if m is None:
                     m = link.decode(frame)
                 if m is None:

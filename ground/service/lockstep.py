@@ -54,6 +54,7 @@ from protocol.zenoh_schema import (
     PAYLOAD_POS,
     PAYLOAD_VEL,
     decode_fields,
+    payload_floats,
     split_records,
     state_records,
 )
@@ -222,7 +223,7 @@ class Lockstep:
         agent.round = 1
         self.n_telemetry += 1
         self.spin_until = agent.t_rx + self.spin_s
-        self._publish([agent], 1, agent.state[None, :])
+        self._publish_one(agent, 1)
 
     def _publish_round(self, order: int) -> None:
         """Round ``order``'s samples of the agents that publish derivatives this step."""
@@ -238,42 +239,57 @@ class Lockstep:
         """Publish the samples of ``order`` of ``agents`` (states ``X``, their rows) and
         take them into the tables at once (no echo back through :meth:`SwarmBus.drain`: it
         would be a duplicate). A round's many samples are encoded in one pass
-        (``state_records``) and their rows go into the table from the same records."""
-        publish = self.bus.publish
+        (``state_records``) and their rows taken from the same records; our own payloads
+        are never decoded again."""
         if len(agents) < BATCH_MIN:
             for a in agents:
-                payload = a.sample(order)
-                publish(payload, a.aircraft_id, echo=False)
-                self.on_fields([decode_fields(payload)], own=True)
+                self._publish_one(a, order)
             return
         rec = state_records([a.aircraft_id for a in agents], [a.step for a in agents],
                             [a.time_s for a in agents], order, [a.flags for a in agents],
                             X, acc, jerk)
         payloads = split_records(rec)
+        publish = self.bus.publish
         for a, payload in zip(agents, payloads, strict=True):
             publish(payload, a.aircraft_id, echo=False)
         rows = rec["data"]
         rows[:, 3 * order + 3:12] = 0.0  # derivatives not sent: never read (Remark 4.2)
-        n = self.n
-        step = self.step
-        heard = self.members.heard
         for a, payload, row in zip(agents, payloads, rows, strict=True):
-            k = a.aircraft_id - 1
-            seq = a.step
-            tab = self.tables.get(seq) if 0 <= k < n and step <= seq <= step + STEP_WINDOW \
-                else None
-            if tab is None or tab[1][k] != order - 1:
-                # No table of the step yet, outside the window, or a row that holds more than
-                # our own sample of the order before (someone else's): as a sample on its
-                # own (its checks and counts). A row at order - 1 is ours: our order-1 sample
-                # replaces anyone's, and anyone's of a higher order leaves it above.
-                self.on_fields([decode_fields(payload)], own=True)
-                continue
+            self._take_own(a, order, payload, row)
+
+    def _publish_one(self, a: Agent, order: int) -> None:
+        payload = a.sample(order)
+        self.bus.publish(payload, a.aircraft_id, echo=False)
+        self._take_own(a, order, payload, None)
+
+    def _take_own(self, a: Agent, order: int, payload: bytes, row: np.ndarray | None) -> None:
+        """Our own sample into its step's table: its floats ``row`` (None: from the
+        payload) with the derivatives not sent zeroed, the payload kept for the one-sample
+        rule (:meth:`on_fields`)."""
+        k = a.aircraft_id - 1
+        seq = a.step
+        step = self.step
+        if 0 <= k < self.n and step <= seq <= step + STEP_WINDOW:
+            tab = self.tables.get(seq)
+            if tab is None:
+                n = self.n
+                tab = self.tables[seq] = (np.zeros((n, PAYLOAD_FLOATS)), [0] * n, [None] * n)
             T, have, taken = tab
-            T[k] = row  # the same bits as the payload's
-            have[k] = order
-            taken[k] = payload  # kept for the one-sample rule (on_fields)
-            heard(a.aircraft_id)
+            # A row at order - 1 is ours: our order-1 sample replaces anyone's, and anyone's
+            # of a higher order leaves the row above.
+            if have[k] == order - 1:
+                if row is None:
+                    T[k] = payload_floats(payload)
+                    T[k, 3 * order + 3:12] = 0.0  # not sent: never read (Remark 4.2)
+                else:
+                    T[k] = row
+                have[k] = order
+                taken[k] = payload
+                self.members.heard(a.aircraft_id)
+                return
+        # outside the window, or someone else's sample in the row: as a sample on its own
+        # (its checks and counts)
+        self.on_fields([decode_fields(payload)], own=True)
 
     def on_fields(self, got: list[tuple], own: bool = False) -> None:
         """Samples into the table of their step, one per (aircraft, step, order)

@@ -323,6 +323,8 @@ class Host:
                 if not self._read(i, link):
                     break
                 got = True
+                if self.is_pending[i]:
+                    break  # its step's command: the rest (if any) at the next poll, after it
         return got
 
     def drain(self, timeout_s: float) -> None:

@@ -335,12 +335,18 @@ class Airframe:
         """One datagram. With signing a sender whose frame passed the signature check
         becomes a telemetry peer; without, nobody does (only the configured remote gets the
         streams; a request is answered to the address that asked, ``commands``)."""
-        if self.key is None:
-            t = fast_hil_actuator_controls(data)  # the per-step command, quickly
-            if t is not None:
-                if self.on_actuators(t):
-                    self.count("QS_RX_OK")
-                return
+        signed = self.key is not None
+        t = fast_hil_actuator_controls(data, signed)  # the per-step command, quickly
+        if t is not None:
+            if signed:  # as the link's checked frames: the signature, then the timestamp
+                why = link.verifier.check(data, True, data[5], data[6])
+                if why is not None:
+                    link.refuse(why)
+                    return
+                link.add_peer(addr, time.monotonic())
+            if self.on_actuators(t):
+                self.count("QS_RX_OK")
+            return
         for frame in link.frames(data):
             if self.key is not None:
                 link.add_peer(addr, time.monotonic())
