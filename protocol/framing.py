@@ -20,8 +20,10 @@ _V2, _V1 = 0xFD, 0xFE
 try:  # pymavlink depends on fastcrc; fall back to its own CRC class otherwise
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
 
+    _EXTRA = [bytes((i,)) for i in range(256)]
+
     def _crc(data: bytes, extra: int) -> int:
-        return _mcrf4xx(bytes((extra,)), _mcrf4xx(data))
+        return _mcrf4xx(_EXTRA[extra], _mcrf4xx(data))
 except Exception:  # pragma: no cover
     def _crc(data: bytes, extra: int) -> int:
         c = M.x25crc(bytes(data))
@@ -136,24 +138,31 @@ def odometry_payload(t_us: int, conv: tuple) -> bytes:
                           vb[0], vb[1], vb[2], w[0], w[1], w[2]) + _ODO_TAIL
 
 
+_HDR_V2 = struct.Struct("<BBBBBBBHB")  # magic .. component id, message id (24 bits)
+_TAIL = struct.Struct("<H")  # checksum
+_TAIL_SIGNED = struct.Struct("<HBIH")  # checksum, link id, 48-bit timestamp
+
+
 def frame_v2(mav, msgid: int, crc_extra: int, payload: bytes) -> bytes:
     """A MAVLink 2 frame of ``payload`` with ``mav``'s ids, sequence number and signing state
-    (advances neither; the caller increments ``mav.seq``) — byte-identical to pymavlink."""
+    (advances the signing timestamp, not ``mav.seq``: the caller increments it) —
+    byte-identical to pymavlink."""
     plen = len(payload)
-    while plen > 1 and payload[plen - 1] == 0:
-        plen -= 1
-    sign = mav.signing.sign_outgoing
-    hdr = bytes((0xFD, plen, 1 if sign else 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                 msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16))
-    body = hdr + payload[:plen]
+    if payload[plen - 1] == 0:  # MAVLink 2 sends no trailing zeros (one byte at least)
+        while plen > 1 and payload[plen - 1] == 0:
+            plen -= 1
+        payload = payload[:plen]
+    s = mav.signing
+    sign = s.sign_outgoing
+    body = _HDR_V2.pack(0xFD, plen, 1 if sign else 0, 0, mav.seq, mav.srcSystem,
+                        mav.srcComponent, msgid & 0xFFFF, msgid >> 16) + payload
     crc = _crc(body[1:], crc_extra)
-    frame = body + bytes((crc & 0xFF, crc >> 8))
-    if sign:
-        s = mav.signing
-        frame += bytes((s.link_id,)) + s.timestamp.to_bytes(6, "little")
-        frame += hashlib.sha256(s.secret_key + frame).digest()[:6]
-        s.timestamp += 1
-    return frame
+    if not sign:
+        return body + _TAIL.pack(crc)
+    ts = s.timestamp
+    frame = body + _TAIL_SIGNED.pack(crc, s.link_id, ts & 0xFFFFFFFF, ts >> 32)
+    s.timestamp = ts + 1
+    return frame + hashlib.sha256(s.secret_key + frame).digest()[:6]
 
 
 _ODO_ID = M.MAVLINK_MSG_ID_ODOMETRY

@@ -23,6 +23,7 @@ import zenoh
 from ground.ops.launcher import DEFAULT_SPIN_US
 from ground.output.log import Log, read_log
 from ground.scenario.loader import load_scenario
+from ground.service.profile import PHASES
 from ground.sim.fixed_step import run_fixed_step
 from ground.sim.metrics import SUMMARY_KEYS
 from protocol import ports
@@ -169,6 +170,13 @@ def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path, spin):
         assert st["mavlink_bad_dropped"] == 0
         assert st["airframe_counters"]["QS_RX_OK"] > 1500
     assert s["zenoh_samples_received"] >= 6 * 1500  # round 1 of every step, at least
+    # where the ground's steps went: every phase measured, together the loop's wall time
+    prof = s["step_profile_us"]
+    assert set(prof) == {*PHASES, "waiting", "steps"} and prof["steps"] == 1501
+    assert all(prof[k] >= 0.0 for k in (*PHASES, "waiting"))
+    assert prof["telemetry"] > 0 and prof["control"] > 0 and prof["command"] > 0
+    per_step = sum(prof[k] for k in (*PHASES, "waiting"))
+    assert per_step == pytest.approx(1e6 * s["loop_wall_s"] / 1501, rel=1e-3)
     assert (out / "figures" / "fig1_trajectories.png").exists()
     run = json.loads((out / "run.json").read_text())
     assert run["completed"] and set(run["exit_codes"].values()) == {0}

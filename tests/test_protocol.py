@@ -305,3 +305,31 @@ def test_integer_parameters_are_encoded_bytewise_as_px4_does():
     real = PARAM_BY_NAME["QS_MASS"]
     assert real.encode(0.5) == 0.5 and real.decode(0.5) == 0.5
     assert math.isnan(p.decode(math.inf))
+
+
+@pytest.mark.parametrize("signed", [False, True])
+@pytest.mark.parametrize("msg", [
+    M.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3),  # trailing zeros
+    M.MAVLink_hil_actuator_controls_message(4000, [0.0] * 16, 0, 0),  # all zeros but time
+    M.MAVLink_hil_actuator_controls_message(2**40, [0.5, -1.0] * 8, 128, 1),
+    M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+    M.MAVLink_param_value_message(b"QS_MASS", 1.5, 9, 100, 3),
+], ids=["heartbeat", "hil-zeros", "hil", "command", "param"])
+def test_frame_v2_is_pymavlinks_pack_byte_for_byte(msg, signed):
+    """Our frame encoder (the per-step messages of both ends) against pymavlink's pack: any
+    payload (trailing zeros truncated down to one byte), any sequence number, signing with
+    a timestamp beyond 32 bits; the signing timestamp advances alike."""
+    for seq in (0, 200, 255):
+        a, b = M.MAVLink(None, 3, 1), M.MAVLink(None, 3, 1)
+        for m in (a, b):
+            m.seq = seq
+            if signed:
+                m.signing.secret_key = bytes(range(32))
+                m.signing.sign_outgoing = True
+                m.signing.link_id = 7
+                m.signing.timestamp = 2**40 + 12345
+        ref = msg.pack(a)
+        (frame,) = scan_frames(ref)
+        full = frame.payload + bytes(type(msg).unpacker.size - len(frame.payload))
+        assert frame_v2(b, frame.msgid, type(msg).crc_extra, full) == ref
+        assert b.signing.timestamp == a.signing.timestamp

@@ -4,12 +4,14 @@ Zenoh, and the full-length check that it equals the in-process run.
 Reported per case: simulated seconds per wall second of the lockstep loop (start-up and
 shut-down excluded; they are reported separately), the command latency (telemetry arrival
 -> command sent, which in lockstep is the critical path of a step), and the CPU seconds of
-the ground process and of all airframe processes together (where the time goes).
+the ground process and of all airframe processes together, and the ground's step by phase
+(``ground.service.profile``: where the time goes).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import resource
 import tempfile
 import threading
@@ -21,6 +23,7 @@ import numpy as np
 from ground.ops.launcher import DEFAULT_SPIN_US, Launcher, airframes_per_process
 from ground.output.log import Log, read_log
 from ground.scenario.loader import load_scenario
+from ground.service.profile import PHASES
 from ground.sim.fixed_step import run_fixed_step
 from sitl.pytest_plugin import free_base_port
 
@@ -103,6 +106,7 @@ def run_case(scenario: str, duration: float | None, out: Path,
         "latency_p99_us": summ["command_latency_us"]["p99"],
         "ground_cpu_s": summ["ground_cpu_s"], "airframes_cpu_s": cpu - summ["ground_cpu_s"],
         "zenoh_samples_per_step": summ["zenoh_samples_sent"] / max(1, round(sim * 250)),
+        "ground_step_profile_us": summ.get("step_profile_us", {}),
     }
 
 
@@ -224,4 +228,11 @@ def bench_run(quick: bool = False) -> dict:
               f"ground {r['ground_cpu_ms_per_step']:.2f} ms, airframes "
               f"{r['airframes_cpu_ms_per_step']:.2f} ms; wall {1e3 * r['loop_wall_s'] / steps:.2f}"
               f" ms")
+    print("\nwhere the ground's step goes (wall us per step, ground.service.profile; "
+          "waiting: the airframes, the network and the other processes):")
+    names = [*PHASES, "waiting"]
+    print(f"{'case':<44} " + " ".join(f"{k:>9}" for k in names))
+    for r in rows:
+        p = r["ground_step_profile_us"]
+        print(f"{r['case']:<44} " + " ".join(f"{p.get(k, math.nan):>9.1f}" for k in names))
     return {"rows": rows, "wakeup": wake}

@@ -45,6 +45,7 @@ from ground.control.swarm import AT_Q, AT_SIZE, AT_THRUST, AT_YAWRATE, wire_setp
 from ground.service.agent import PHASE_SWITCH, Agent
 from ground.service.bus import SwarmBus
 from ground.service.membership import Membership
+from ground.service.profile import StepProfile
 from ground.service.records import Records
 from ground.service.references import LocalReferences
 from ground.sim.fixed_step import attitude_lead
@@ -79,7 +80,7 @@ log = logging.getLogger("quadswarm.ground")
 #: cannot finish step k without this process's step-k samples, so it is at most one ahead
 STEP_WINDOW = 8
 #: samples published together from which one numpy pass beats a ``struct`` call each
-BATCH_MIN = 4
+BATCH_MIN = 8
 #: the default wall-clock time a lockstep step may wait without progress, s
 STEP_TIMEOUT_S = 10.0
 #: conflicting samples kept for the summary (the first ones; all are counted)
@@ -166,8 +167,10 @@ class Lockstep:
     def __init__(self, agents: list[Agent], bus: SwarmBus, records: Records,
                  references: LocalReferences, members: Membership, *, duration_s: float,
                  spin_s: float, step_timeout_s: float = STEP_TIMEOUT_S,
-                 link: str = "rotors", attitude_lead: bool = True) -> None:
+                 link: str = "rotors", attitude_lead: bool = True,
+                 profile: StepProfile | None = None) -> None:
         self.agents = agents
+        self.profile = profile if profile is not None else StepProfile()
         self.link = link
         self.attitude_lead = attitude_lead
         self.replica: OnboardReplica | None = None
@@ -396,9 +399,11 @@ class Lockstep:
                 return
             T, have, _ = tab
             bc = self.batch
+            prof = self.profile.s
             if self.round == 1:
                 if not all(have[j] >= 1 for j in self.need):
                     return
+                t0 = time.perf_counter()
                 acc = bc.pass_acceleration(self.X, T, self.use, self.eta, self.psi)
                 # The derivative rounds: what some agent here reads, what some neighbour
                 # may read, decided from the samples both agents of a pair have.
@@ -409,17 +414,26 @@ class Lockstep:
                 for i, a in enumerate(agents):
                     a.acc = acc[i]
                     a.round = 2
+                t1 = time.perf_counter()
                 self._publish_round(2)
+                t2 = time.perf_counter()
+                prof["control"] += t1 - t0
+                prof["publish"] += t2 - t1
                 self.round = 2
                 self.t_progress = time.monotonic()
             elif self.round == 2:
                 if not all(have[j] >= 2 for j in self.need):
                     return
+                t0 = time.perf_counter()
                 jerk = bc.pass_jerk(self.X, T, self.use, self.eta, self.psi)
                 for i, a in enumerate(agents):
                     a.jerk = jerk[i]
                     a.round = 3
+                t1 = time.perf_counter()
                 self._publish_round(3)
+                t2 = time.perf_counter()
+                prof["control"] += t1 - t0
+                prof["publish"] += t2 - t1
                 self.round = 3
                 self.t_progress = time.monotonic()
             else:
@@ -433,8 +447,10 @@ class Lockstep:
             self._setpoints(T)
             return
         agents = self.agents
+        t0 = time.perf_counter()
         rotors, sat = self.batch.command(self.X, T, self.use, self.eta, self.psi)
         ctl, rotors = normalised_controls(rotors, self.f_max, self.reversible)
+        t1 = time.perf_counter()
         ctl = ctl.tolist()
         frames = [a.controls_frame(ctl[i]) for i, a in enumerate(agents)]
         # Back to back: every airframe can start its step before any bookkeeping.
@@ -448,6 +464,9 @@ class Lockstep:
         self.spin_until = t_sent[-1] + self.spin_s
         self.round = 0
         self.t_progress = time.monotonic()
+        prof = self.profile.s
+        prof["control"] += t1 - t0
+        prof["command"] += time.perf_counter() - t1
         # The records wait until nothing else does (the first telemetry of the next step is
         # often in already); at the latest, before the next step's passes overwrite the
         # batch's work rows.
@@ -457,7 +476,9 @@ class Lockstep:
         """The attitude link's round 3: every agent's SET_ATTITUDE_TARGET of the step, back
         to back (none while an agent switches to OFFBOARD: the start-up sends it then)."""
         agents = self.agents
+        t0 = time.perf_counter()
         at = self.batch.attitude(self.X, T, self.use, self.eta, self.psi, self.lead).copy()
+        t1 = time.perf_counter()
         frames = [a.setpoint_frame(at[i]) for i, a in enumerate(agents)]
         t_sent = []
         for a, f in zip(agents, frames, strict=True):
@@ -472,6 +493,9 @@ class Lockstep:
         self.spin_until = t_sent[-1] + self.spin_s
         self.round = 0
         self.t_progress = time.monotonic()
+        prof = self.profile.s
+        prof["control"] += t1 - t0
+        prof["command"] += time.perf_counter() - t1
         self.deferred = (agents[0].time_usec, self.step, self.X, at, T, self.use)
 
     def finish_step(self) -> None:
@@ -479,6 +503,7 @@ class Lockstep:
         tables freed (deferred from the command)."""
         if self.deferred is None:
             return
+        t0 = time.perf_counter()
         t_us, step, X, rotors, T, use = self.deferred
         self.deferred = None
         bc = self.batch
@@ -492,6 +517,7 @@ class Lockstep:
         self.references.at((t_us + self.agents[0].period_us) * 1e-6)
         for k in [k for k in self.tables if k <= self.step]:
             del self.tables[k]
+        self.profile.s["records"] += time.perf_counter() - t0
 
 
 __all__ = ["Lockstep", "OnboardReplica", "StallError", "STEP_TIMEOUT_S", "STEP_WINDOW",

@@ -88,7 +88,7 @@ class Records:
         self.out_every = max(1, int(round(scenario.control_rate_hz / scenario.output_rate_hz)))
         self.stats = RunStats(self.n)
         self.rows: list[np.ndarray] = []
-        self.pending_rows: dict[int, dict[int, tuple]] = {}
+        self.pending_rows: dict[int, dict[int, tuple]] = {}  # step -> instance -> (chunk, row)
         self.complete_rows: list[tuple[float, dict]] = []
         self.latency_us: list[float] = []
         self.writer: BackgroundLog | None = None
@@ -131,10 +131,12 @@ class Records:
             return
         if step % self.out_every:
             return
+        # the agents' rows as one copy per array (a batch of agents is recorded together),
+        # by instance: a later record of the same instances replaces them
         slot = self.pending_rows.setdefault(step, {})
+        chunk = (X.copy(), S1.copy(), DIAG.copy(), rotors.copy(), np.array(sat))
         for i, a in enumerate(agents):
-            slot[a.instance] = (X[i].copy(), S1[i].copy(), DIAG[i].copy(), rotors[i].copy(),
-                                sat[i])
+            slot[a.instance] = (chunk, i)
         if len(slot) == self.n:
             self.complete_rows.append((t, slot))
             del self.pending_rows[step]
@@ -146,11 +148,19 @@ class Records:
 
     def _emit_row(self, t: float, slot: dict) -> None:
         n = self.n
-        X = np.array([slot[i][0] for i in range(n)])
-        S1 = np.array([slot[i][1] for i in range(n)])
-        DIAG = np.array([slot[i][2] for i in range(n)])
-        ROT = np.array([slot[i][3] for i in range(n)])
-        sat = np.array([slot[i][4] for i in range(n)])
+        chunks: dict[int, tuple] = {}  # id -> (chunk, instances, its rows)
+        for inst in range(n):
+            chunk, i = slot[inst]
+            got = chunks.get(id(chunk))
+            if got is None:
+                got = chunks[id(chunk)] = (chunk, [], [])
+            got[1].append(inst)
+            got[2].append(i)
+        first = next(iter(chunks.values()))[0]
+        X, S1, DIAG, ROT, sat = (np.empty((n, *a.shape[1:]), dtype=a.dtype) for a in first)
+        for chunk, insts, rows in chunks.values():
+            for dst, src in zip((X, S1, DIAG, ROT, sat), chunk, strict=True):
+                dst[insts] = src[rows]
         self.rows.append(self.model.log_row(t, X, Diagnostics(S1, ROT, DIAG),
                                             extra=np.stack([sat, S1[:, S1_GUARD]], axis=1)))
         self.stats.separation(t, X)

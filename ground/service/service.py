@@ -64,6 +64,7 @@ from ground.service.autopilot import AutopilotFlight
 from ground.service.bus import SwarmBus, ZenohOptions
 from ground.service.lockstep import STEP_TIMEOUT_S, Lockstep, StallError
 from ground.service.membership import Membership
+from ground.service.profile import StepProfile
 from ground.service.realtime import MAX_EXTRAPOLATION_S, RealTime
 from ground.service.records import Records, link_statistics
 from ground.service.references import LocalReferences
@@ -169,6 +170,7 @@ class GroundService:
         self.records = Records(scenario, model, self.all_ids,
                                logging=set(self.by_id) == set(self.all_ids))
         refs = LocalReferences(model, scenario.reference.offsets_m, self.instances)
+        self.profile = StepProfile()
         self.spin_s = 0.0 if realtime else spin_us * 1e-6
         self.lockstep: Lockstep | None = None
         self.rt: RealTime | None = None
@@ -180,7 +182,7 @@ class GroundService:
             self.lockstep = Lockstep(self.agents, self.bus, self.records, refs, self.members,
                                      duration_s=self.duration, spin_s=self.spin_s,
                                      step_timeout_s=step_timeout_s, link=link,
-                                     attitude_lead=attitude_lead)
+                                     attitude_lead=attitude_lead, profile=self.profile)
         self.ap: AutopilotFlight | None = None
         if autopilot is not None:
             self.ap = AutopilotFlight(autopilot, self.agents, self.rt, scenario,
@@ -282,11 +284,13 @@ class GroundService:
         now = time.monotonic()
         if now - self._last_hb >= HEARTBEAT_S:
             self.send_heartbeats()
+        t_agents = 0.0
         for fd in ready:
             if fd == self._bus_fd:
                 self.bus.clear_wake()
                 self._drain_bus()
             else:
+                t0 = time.perf_counter()
                 agent = self.by_fd[fd]
                 msgs = agent.receive()
                 if self.realtime:
@@ -295,6 +299,8 @@ class GroundService:
                     msgs = _newest(msgs, agent, _TELEMETRY if self.ap else ("ODOMETRY",))
                 for m in msgs:
                     self._on_mavlink(agent, m)
+                t_agents += time.perf_counter() - t0
+        self.profile.s["telemetry"] += t_agents
         _arrived, departed = self.bus.membership_changes()
         if not departed:
             return
@@ -339,6 +345,7 @@ class GroundService:
         """Take the samples that arrived, a chunk at a time (a flood of samples never
         lives in Python all at once); how many."""
         total = 0
+        t0 = time.perf_counter()
         while True:
             if self.rt is not None:
                 got = self.bus.drain(DRAIN_CHUNK)
@@ -350,11 +357,14 @@ class GroundService:
                     self.lockstep.on_fields(got)
             total += len(got)
             if len(got) < DRAIN_CHUNK:
+                if total:
+                    self.profile.s["zenoh_in"] += time.perf_counter() - t0
                 return total
 
     def _loop(self) -> None:
         lock = self.lockstep
         agents = self.agents
+        self.profile.reset()
         while not self._stopping and not all(a.done for a in agents):
             if lock is None:  # real time
                 t0 = time.monotonic()
@@ -407,6 +417,7 @@ class GroundService:
         now = time.monotonic()
         if now - self._last_status < STATUS_S:
             return False
+        t0 = time.perf_counter()
         self._last_status = now
         self.records.stream()
         t = min((a.time_s for a in self.agents), default=0.0)
@@ -415,6 +426,7 @@ class GroundService:
             "aircraft": [a.aircraft_id for a in self.agents], "time_s": t,
             "members": sorted(self.bus.members()), "dropped": sorted(self.members.dropped),
             "mode": "realtime" if self.realtime else "lockstep"}))
+        self.profile.s["status"] += time.perf_counter() - t0
         return True
 
     # -- the summary --------------------------------------------------------------------
@@ -423,6 +435,9 @@ class GroundService:
         seen = self.records.stats.seen
         process = {"ground_cpu_s": time.process_time(),
                    "loop_wall_s": self.loop_wall,
+                   "step_profile_us": self.profile.report(
+                       self.loop_wall, self.lockstep.step + 1 if self.lockstep else
+                       max((a.step + 1 for a in self.agents), default=0)),
                    "loop_start_unix_s": self.loop_start_unix,
                    "peak_rss_flight_kb": self.peak_rss_flight_kb,
                    "zenoh_samples_sent": self.bus.samples_tx,

@@ -1,0 +1,44 @@
+"""Where a lockstep ground's step goes: wall time of the loop by phase (the summary's
+``step_profile``, printed by ``quadswarm bench run``).
+
+A few ``perf_counter`` reads per step (well under a microsecond each), always on, so every
+run says where its time went on the machine it ran on:
+
+- ``telemetry``: the airframes' datagrams read, verified and decoded, the order-1 samples
+  published and taken (per aircraft, as the telemetry comes in);
+- ``zenoh_in``: other processes' samples taken from the session;
+- ``control``: the compiled passes of the three rounds (and the pair activity);
+- ``publish``: the derivative rounds' samples encoded, published and taken;
+- ``command``: the command frames made, signed and sent, and their bookkeeping;
+- ``records``: the step's statistics and log rows (deferred until nothing waits);
+- ``status``: the once-a-second status, progress and streamed log;
+- ``waiting``: the rest of the loop's wall time — polling for datagrams and samples that
+  have not come yet, i.e. the airframes' steps, the network and the other processes.
+"""
+
+from __future__ import annotations
+
+PHASES = ("telemetry", "zenoh_in", "control", "publish", "command", "records", "status")
+
+
+class StepProfile:
+    """Seconds of the loop by phase (module docstring); ``s[name] += dt``."""
+
+    def __init__(self) -> None:
+        self.s: dict[str, float] = dict.fromkeys(PHASES, 0.0)
+
+    def reset(self) -> None:
+        """From now on (the loop starts: the start-up's polls are not steps)."""
+        for k in self.s:
+            self.s[k] = 0.0
+
+    def report(self, loop_wall_s: float, steps: int) -> dict:
+        """Microseconds per step of each phase and ``waiting``, and the steps counted."""
+        steps = max(1, steps)
+        out = {k: round(1e6 * v / steps, 1) for k, v in self.s.items()}
+        out["waiting"] = round(1e6 * max(0.0, loop_wall_s - sum(self.s.values())) / steps, 1)
+        out["steps"] = steps
+        return out
+
+
+__all__ = ["PHASES", "StepProfile"]
