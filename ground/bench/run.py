@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ground.bench.steal import cpu_times, steal_percent
 from ground.ops.launcher import DEFAULT_SPIN_US, Launcher, airframes_per_process
 from ground.output.log import Log, read_log
 from ground.scenario.loader import load_scenario
@@ -72,6 +73,7 @@ def run_case(scenario: str, duration: float | None, out: Path,
     s = load_scenario(scenario)
     k = airframes_per_process(per_process, s.n_aircraft)
     cpu0 = _children_cpu()
+    ticks0 = cpu_times()
     t0 = time.perf_counter()
     t0_unix = time.time()
     # free ports: another run on the machine may hold the default ones
@@ -84,6 +86,7 @@ def run_case(scenario: str, duration: float | None, out: Path,
     rep = la.report()
     wall = time.perf_counter() - t0
     cpu = _children_cpu() - cpu0
+    steal = steal_percent(ticks0, cpu_times())
     if rc:
         raise RuntimeError(f"{scenario}: {rep['reason']}")
     summ = json.loads((out / "summary.json").read_text())
@@ -107,6 +110,7 @@ def run_case(scenario: str, duration: float | None, out: Path,
         "ground_cpu_s": summ["ground_cpu_s"], "airframes_cpu_s": cpu - summ["ground_cpu_s"],
         "zenoh_samples_per_step": summ["zenoh_samples_sent"] / max(1, round(sim * 250)),
         "ground_step_profile_us": summ.get("step_profile_us", {}),
+        "cpu_steal_percent": steal,
     }
 
 
@@ -197,12 +201,16 @@ def bench_run(quick: bool = False) -> dict:
             out, "sphere-100")
         rows.append(row)
     print(f"{'case':<44} {'sim s':>6} {'loop s':>7} {'sim/wall':>8} {'lat med':>8} "
-          f"{'lat p99':>8} {'ground cpu':>10} {'airframes cpu':>13} {'zenoh/step':>10}")
+          f"{'lat p99':>8} {'ground cpu':>10} {'airframes cpu':>13} {'zenoh/step':>10} "
+          f"{'steal %':>7}")
     for r in rows:
         print(f"{r['case']:<44} {r['sim_s']:>6.1f} {r['loop_wall_s']:>7.1f} "
               f"{r['sim_s_per_wall_s']:>8.2f} {r['latency_median_us']:>7.0f}u "
               f"{r['latency_p99_us']:>7.0f}u {r['ground_cpu_s']:>10.1f} "
-              f"{r['airframes_cpu_s']:>13.1f} {r['zenoh_samples_per_step']:>10.1f}")
+              f"{r['airframes_cpu_s']:>13.1f} {r['zenoh_samples_per_step']:>10.1f} "
+              f"{r['cpu_steal_percent']:>7.1f}")
+    print("steal %: CPU time the hypervisor gave to other guests during the case (a shared "
+          "VM's noise; compare ratios of cases with little of it)")
     print(f"\n{'case':<44} {'start-up s':>10} {'peak RSS MB':>11} {'ground MB':>9} "
           f"{'MB/vehicle':>10} {'processes':>9} {'min sep m':>9} {'collision':>9}")
     for r in rows:

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from ground.bench.steal import cpu_times, steal_percent
 from ground.scenario.generated import generate_sphere_scenario
 from ground.scenario.loader import load_scenario
 from ground.sim.exact import run_exact
@@ -78,6 +79,7 @@ def _fixed_row(label: str, scenario, duration: float) -> dict:
 def bench_sim(quick: bool = False) -> dict:
     """Run the benchmark set, print a table, return the rows and the headline ratios."""
     warm = _warm_up()
+    ticks0 = cpu_times()
     rows = []
     paper = load_scenario("paper")
     rows.append(_exact_row("paper, exact, full" if not quick else "paper, exact, 5 s",
@@ -96,11 +98,14 @@ def bench_sim(quick: bool = False) -> dict:
     rows.extend(_extra_rows(quick))
     flyable = next(r for r in rows if r["case"].startswith("fixed-step flyable 250 Hz"))
     headline = {"flyable_paper_real_time_factor": flyable["sim_s_per_wall_s"],
-                "exact_paper_real_time_factor": rows[0]["sim_s_per_wall_s"], "warm_up_s": warm}
+                "exact_paper_real_time_factor": rows[0]["sim_s_per_wall_s"], "warm_up_s": warm,
+                "cpu_steal_percent": steal_percent(ticks0, cpu_times())}
     _print(rows)
     print(f"in process, loop only: flyable paper {headline['flyable_paper_real_time_factor']:.1f}x"
           f" real time, exact paper {headline['exact_paper_real_time_factor']:.1f}x; kernels "
-          f"ready in {warm:.1f} s (compiled or loaded from numba's cache)")
+          f"ready in {warm:.1f} s (compiled or loaded from numba's cache); CPU steal "
+          f"{headline['cpu_steal_percent']:.1f} % (time the hypervisor gave other guests: a "
+          f"shared VM's noise)")
     return {"rows": rows, **headline}
 
 

@@ -108,6 +108,39 @@ class BindError(OSError):
     """An agent's MAVLink port could not be bound (the message names aircraft and port)."""
 
 
+class Poller:
+    """The ground's sockets and the bus's wake-up pipe, registered once: epoll where there is
+    one (Linux: the cost of a wait grows with the ready descriptors, not with the 100 idle
+    ones of a large swarm, and no descriptor lists are built per call), poll elsewhere."""
+
+    def __init__(self, fds: list[int]) -> None:
+        self.fds = list(fds)
+        if hasattr(select, "epoll"):
+            self._ep = select.epoll(len(fds))
+            for fd in fds:
+                self._ep.register(fd, select.EPOLLIN)
+            self._poll = self._ep.poll
+            self._scale = 1.0
+        else:  # pragma: no cover - macOS, BSD
+            p = select.poll()
+            for fd in fds:
+                p.register(fd, select.POLLIN)
+            self._poll = p.poll
+            self._scale = 1000.0  # ms
+
+    def wait(self, timeout: float) -> list[int]:
+        """The descriptors ready within ``timeout`` s. Both wait in whole milliseconds (a
+        timeout is rounded up): a wait shorter than one (the lockstep rounds' 0.2 ms for
+        other processes' samples) is select's, which has microseconds."""
+        if 0.0 < timeout < 0.001:
+            return select.select(self.fds, [], [], timeout)[0]
+        return [fd for fd, _ in self._poll(timeout * self._scale)]
+
+    def close(self) -> None:
+        if hasattr(self, "_ep"):
+            self._ep.close()
+
+
 class GroundService:
     """All agents of this process, one event loop (module docstring)."""
 
@@ -166,6 +199,7 @@ class GroundService:
         self.by_fd = {a.link.fileno(): a for a in self.agents}
         self._bus_fd = self.bus.fileno()
         self._fds = [a.link.fileno() for a in self.agents] + [self._bus_fd]
+        self._poller = Poller(self._fds)
         self.members = Membership(self.all_ids)
         self.records = Records(scenario, model, self.all_ids,
                                logging=set(self.by_id) == set(self.all_ids))
@@ -257,6 +291,7 @@ class GroundService:
         self._stopping = True
 
     def close(self) -> None:
+        self._poller.close()
         for a in self.agents:
             a.link.close()
         self.bus.close()
@@ -270,15 +305,15 @@ class GroundService:
 
     def poll(self, timeout: float) -> None:
         """Take what arrived on Zenoh and the agents' sockets, waiting up to ``timeout`` s."""
-        fds = self._fds
+        wait = self._poller.wait
         lock = self.lockstep
         self._drain_bus()  # first: in real time the newest neighbour data counts
         deferred = lock is not None and lock.deferred is not None
         try:
-            ready, _, _ = select.select(fds, [], [], 0.0 if deferred else timeout)
+            ready = wait(0.0 if deferred else timeout)
             if not ready and deferred:
                 lock.finish_step()  # nothing is waiting: the last step's bookkeeping
-                ready, _, _ = select.select(fds, [], [], timeout)
+                ready = wait(timeout)
         except InterruptedError:
             ready = []
         now = time.monotonic()
