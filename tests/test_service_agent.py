@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import inspect
+import math
 import socket
 import sys
 import time
@@ -171,6 +172,18 @@ def test_agent_is_pinned_to_its_airframe_and_takes_only_the_next_step(scenario):
         got = _receive(agent, 1)
         assert agent.take_odometry(got[0]) is taken, t_us
     assert agent.time_usec == 8000 and agent.stats.odometry_out_of_step == 3
+    # a non-finite field (NaN: "unknown"; an infinity) is dropped and counted, never a state
+    tel = pm.Telemetry()
+    for field, value in (("x", math.nan), ("q", [math.nan, 0.0, 0.0, 1.0]),
+                         ("yawspeed", math.inf)):
+        msg = _odometry(12000)
+        setattr(msg, field, value)
+        air.send(msg)
+        got = _receive(agent, 1)
+        assert agent.take_odometry(got[0]) is False
+    assert agent.stats.odometry_nonfinite == 3 and agent.time_usec == 8000
+    air.send(tel.odometry(12000, tel.convert(agent.state)))  # a finite re-send is taken
+    assert agent.take_odometry(_receive(agent, 1)[0]) and agent.time_usec == 12000
     for link in (agent.link, air, attacker):
         link.close()
 

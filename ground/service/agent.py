@@ -27,6 +27,7 @@ and pymavlink's decoder.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -49,6 +50,8 @@ from protocol.params import PARAM_BY_NAME, param_id_text
 from protocol.setpoints import attitude_target_from_paper
 from protocol.zenoh_schema import FLAG_ARMED, FLAG_CRASHED, FLAG_FAILSAFE, encode_state
 
+log = logging.getLogger("quadswarm.ground")
+
 #: after the last command of a step: the airframe re-sending that step's telemetry means
 #: the command was lost
 ROUND_COMMANDED = 4
@@ -70,6 +73,7 @@ class LinkStats:
     wrong_address: int = 0  # datagrams from an address other than the pinned airframe's
     repointed: int = 0  # signed links: the airframe's authenticated frames from a new address
     odometry_out_of_step: int = 0  # lockstep: ODOMETRY of a step not waited for
+    odometry_nonfinite: int = 0  # ODOMETRY with a NaN or infinite field, dropped
     commands_tx: int = 0
     command_resends: int = 0
     airframe: dict[str, int] = field(default_factory=dict)  # its counters, read at the end
@@ -286,6 +290,15 @@ class Agent:
             return False
         if self.lockstep and not self._in_step(m.time_usec):
             self.stats.odometry_out_of_step += 1
+            return False
+        total = (m.x + m.y + m.z + m.q[0] + m.q[1] + m.q[2] + m.q[3] + m.vx + m.vy + m.vz
+                 + m.rollspeed + m.pitchspeed + m.yawspeed)
+        if total - total != 0.0:  # a NaN or an infinity among them (e.g. an estimator that
+            # is not ready, MAVLink's "unknown"): no state of this step, and never a sample
+            self.stats.odometry_nonfinite += 1
+            if self.stats.odometry_nonfinite == 1:
+                log.warning("aircraft %d: ODOMETRY with non-finite fields dropped (t=%d us)",
+                            self.aircraft_id, m.time_usec)
             return False
         self.t_rx = time.perf_counter()
         self.time_usec = m.time_usec

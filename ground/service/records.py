@@ -238,6 +238,7 @@ def link_statistics(agents: list[Agent]) -> dict[str, dict]:
             "command_resends": st.command_resends,
             "wrong_address_dropped": st.wrong_address, "peer_repointed": st.repointed,
             "odometry_out_of_step": st.odometry_out_of_step,
+            "odometry_nonfinite": st.odometry_nonfinite,
             "airframe_counters": st.airframe}
     return link
 

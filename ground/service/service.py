@@ -510,6 +510,7 @@ class GroundService:
         out = {"mavlink_refused": refused,
                "mavlink_wrong_address": sum(a.stats.wrong_address for a in self.agents),
                "odometry_out_of_step": sum(a.stats.odometry_out_of_step for a in self.agents),
+               "odometry_nonfinite": sum(a.stats.odometry_nonfinite for a in self.agents),
                "zenoh_samples_bad": self.bus.samples_bad}
         if self.lockstep is not None:
             out.update(self.lockstep.rejected())
