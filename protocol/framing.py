@@ -193,16 +193,22 @@ def fast_odometry(data: bytes, signed: bool = False) -> Odometry | None:
     with a valid checksum, decoded without pymavlink; None for anything else (the caller
     then uses the full parser). A signed frame's signature is not checked here: the caller
     checks it (``StreamVerifier.check`` of the datagram) before it takes the message."""
+    plen = _lone_frame(data, _ODO_ID, _ODO_EXTRA, signed)
+    return None if plen is None else _odometry(data, plen)
+
+
+def _lone_frame(data: bytes, msgid: int, crc_extra: int, signed: bool) -> int | None:
+    """The payload length when ``data`` is exactly one MAVLink 2 frame of ``msgid``,
+    unsigned (``signed``: signed), with a valid checksum; None otherwise."""
     if len(data) < 12 or data[0] != _V2 or data[2] != (1 if signed else 0):
         return None
     plen = data[1]
     if len(data) != (25 if signed else 12) + plen or (
-            data[7] | (data[8] << 8) | (data[9] << 16)) != _ODO_ID:
+            data[7] | (data[8] << 8) | (data[9] << 16)) != msgid:
         return None
-    got = data[10 + plen] | (data[11 + plen] << 8)
-    if _crc(data[1:10 + plen], _ODO_EXTRA) != got:
+    if _crc(data[1:10 + plen], crc_extra) != data[10 + plen] | (data[11 + plen] << 8):
         return None
-    return _odometry(data, plen)
+    return plen
 
 
 def odometry_of_frame(frame: Frame) -> Odometry | None:
@@ -235,13 +241,8 @@ def fast_hil_actuator_controls(data: bytes, signed: bool = False) -> tuple | Non
     anything else (the airframe's per-step message; the caller then takes the full path).
     A signed frame's signature is the caller's to check (``StreamVerifier.check``) before
     it uses the fields."""
-    if len(data) < 12 or data[0] != _V2 or data[2] != (1 if signed else 0):
-        return None
-    plen = data[1]
-    if len(data) != (25 if signed else 12) + plen or (
-            data[7] | (data[8] << 8) | (data[9] << 16)) != _HIL_ID:
-        return None
-    if _crc(data[1:10 + plen], _HIL_EXTRA) != data[10 + plen] | (data[11 + plen] << 8):
+    plen = _lone_frame(data, _HIL_ID, _HIL_EXTRA, signed)
+    if plen is None:
         return None
     payload = data[10:10 + plen]
     if plen < _HIL_PACK.size:

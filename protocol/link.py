@@ -264,12 +264,19 @@ class MavlinkLink:
                 continue
             if msgids is not None and item.msgid not in msgids:
                 continue
-            if verifier is not None:
-                why = verifier.check(item.data, item.signed, item.sysid, item.compid)
-                if why is not None:
-                    self.refuse(why)
-                    continue
+            if verifier is not None and not self.verified(item.data):
+                continue
             yield item
+
+    def verified(self, frame: bytes) -> bool:
+        """A signing link's check of one whole frame (the hash, then its stream's
+        timestamp; ``StreamVerifier.check``), a refusal counted (:meth:`refuse`). The fast
+        paths of datagrams holding one frame call it as :meth:`frames` does."""
+        why = self.verifier.check(frame, bool(frame[2] & 1), frame[5], frame[6])
+        if why is not None:
+            self.refuse(why)
+            return False
+        return True
 
     def decode(self, frame: Frame):
         """The pymavlink message of a checked frame, or None (refused as "decode") when

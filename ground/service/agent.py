@@ -177,45 +177,36 @@ class Agent:
             # first, as the link's checked frames are)
             odo = fast_odometry(data, not fast)
             if odo is not None:
-                if not fast:
-                    why = verifier.check(data, True, odo.sysid, data[6])
-                    if why is not None:
-                        link.refuse(why)
-                        if moved:
-                            stats.wrong_address += 1
+                if fast or link.verified(data):
+                    if odo.sysid != target:
+                        stats.mavlink_ignored += 1
+                    else:
+                        moved = self._took(odo, addr, pinned, moved, out)
+                        if self.lockstep:
+                            return out
+            else:
+                for frame in link.frames(data):
+                    if frame.sysid != target:
+                        stats.mavlink_ignored += 1
                         continue
-                if odo.sysid != target:
-                    stats.mavlink_ignored += 1
-                    if moved:
-                        stats.wrong_address += 1
-                    continue
-                if pinned is None or moved:
-                    if moved:
-                        stats.repointed += 1
-                    link.set_default_peer(addr)
-                stats.mavlink_rx += 1
-                out.append(odo)
-                if self.lockstep:
-                    return out
-                continue
-            for frame in link.frames(data):
-                if frame.sysid != target:
-                    stats.mavlink_ignored += 1
-                    continue
-                m = odometry_of_frame(frame)  # several frames in one datagram
-                if m is None:
-                    m = link.decode(frame)
-                if m is None:
-                    continue
-                if pinned is None or moved:  # checked (with signing: authenticated) frame
-                    if moved:
-                        stats.repointed += 1
-                        moved = False
-                    link.set_default_peer(pinned := addr)
-                stats.mavlink_rx += 1
-                out.append(m)
+                    m = odometry_of_frame(frame) or link.decode(frame)  # several frames
+                    if m is not None:
+                        moved = self._took(m, addr, pinned, moved, out)
+                        pinned = addr
             if moved:
                 stats.wrong_address += 1  # nothing authenticated came from there
+
+    def _took(self, m, addr, pinned, moved: bool, out: list) -> bool:
+        """A checked (with signing: authenticated) message of our airframe from ``addr``:
+        pins the link to it, or re-points it (counted) when it ``moved``; False (moved no
+        longer)."""
+        if pinned is None or moved:
+            if moved:
+                self.stats.repointed += 1
+            self.link.set_default_peer(addr)
+        self.stats.mavlink_rx += 1
+        out.append(m)
+        return False
 
     def refused(self) -> int:
         """Datagram parts the link refused (junk, signing, decode, socket errors)."""

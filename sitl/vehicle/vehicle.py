@@ -338,10 +338,8 @@ class Airframe:
         signed = self.key is not None
         t = fast_hil_actuator_controls(data, signed)  # the per-step command, quickly
         if t is not None:
-            if signed:  # as the link's checked frames: the signature, then the timestamp
-                why = link.verifier.check(data, True, data[5], data[6])
-                if why is not None:
-                    link.refuse(why)
+            if signed:
+                if not link.verified(data):
                     return
                 link.add_peer(addr, time.monotonic())
             if self.on_actuators(t):
