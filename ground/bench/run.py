@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ground.bench.chain import null_chain
 from ground.bench.steal import cpu_times, steal_percent
 from ground.ops.launcher import DEFAULT_SPIN_US, Launcher, airframes_per_process
 from ground.output.log import Log, read_log
@@ -228,6 +229,7 @@ def bench_run(quick: bool = False) -> dict:
           f"{wake['send_to_sleeping_process_us']:.1f} us when the receiver sleeps in poll(), "
           f"{wake['send_to_awake_process_us']:.1f} us when it is awake (median); a lockstep "
           f"step wakes every airframe process and the ground")
+    floor = chain_floor(rows, quick)
     for r in rows:
         steps = r["sim_s"] * 250.0
         r["ground_cpu_ms_per_step"] = 1e3 * r["ground_cpu_s"] / steps
@@ -243,4 +245,23 @@ def bench_run(quick: bool = False) -> dict:
     for r in rows:
         p = r["ground_step_profile_us"]
         print(f"{r['case']:<44} " + " ".join(f"{p.get(k, math.nan):>9.1f}" for k in names))
-    return {"rows": rows, "wakeup": wake}
+    return {"rows": rows, "wakeup": wake, "null_chain": floor}
+
+
+def chain_floor(rows: list[dict], quick: bool = False) -> list[dict]:
+    """The null chain (``ground.bench.chain``) of every case's shape (aircraft, airframes
+    per process, spinning or blocking), printed next to the case's own step."""
+    print("\nthe floor: the same datagrams per step between as many Python processes, with "
+          "no work (ground.bench.chain), against the case's step:")
+    print(f"{'case':<44} {'floor us':>8} {'floor x':>8} {'step us':>8} {'x':>6}")
+    out = []
+    for r in rows:
+        n, k = r["n_aircraft"], r["airframes_per_process"]
+        f = null_chain(n, k, steps=300 if quick else (500 if n > 50 else 2000),
+                       spin=r["spin_us"] > 0)
+        step_us = 1e6 * r["loop_wall_s"] / (r["sim_s"] * 250.0)
+        f["case"] = r["case"]
+        out.append(f)
+        print(f"{r['case']:<44} {f['mean_us']:>8.0f} {f['real_time_factor_at_250_hz']:>8.1f} "
+              f"{step_us:>8.0f} {r['sim_s_per_wall_s']:>6.2f}")
+    return out
