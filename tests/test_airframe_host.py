@@ -393,8 +393,11 @@ def test_hosted_vehicles_sign_and_keep_their_own_replay_state(hosts, tmp_path):
 
 @pytest.mark.system
 def test_hosted_vehicles_fly_in_real_time_each_with_its_failsafe(hosts):
-    h = hosts("0-1", "--realtime")
+    # A 2 s command loss, not the default 0.5 s: a loaded CI machine stalled this test (or
+    # the host) for over 0.5 s between arming vehicle 0 and its first command.
+    h = hosts("0-1", "--realtime", "--fs-timeout", "2")
     for c in h.clients.values():
+        assert c.param_get("QS_FS_TIMEOUT") == pytest.approx(2.0)
         assert c.arm().result == M.MAV_RESULT_ACCEPTED
     t_end = time.monotonic() + 1.0
     last: dict[int, int] = {}
@@ -406,7 +409,7 @@ def test_hosted_vehicles_fly_in_real_time_each_with_its_failsafe(hosts):
                     last[i] = m.time_usec
     # each clock ran on the wall clock's pace (~1 s, in 4 ms steps)
     assert set(last) == {0, 1} and all(0.5e6 < t < 1.5e6 for t in last.values()), last
-    t_end = time.monotonic() + 1.0  # vehicle 1's commands stop: its failsafe, not 0's
+    t_end = time.monotonic() + 2.6  # vehicle 1's commands stop: its failsafe, not 0's
     while time.monotonic() < t_end:
         h.clients[0].actuators(0, HOVER, lockstep=False)
         for c in h.clients.values():
