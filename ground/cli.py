@@ -313,7 +313,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p.add_argument("--airframes-per-process", type=per_process_arg, default=None, metavar="K|auto",
                    help="vehicles per airframe process (default 1: one process per aircraft; "
-                        "auto: ceil(N / cores); docs/performance.md)")
+                        "auto: ceil(N / (cores - 1)), one core left to the ground; "
+                        "docs/performance.md)")
     from ground.ops.router import add_router_arguments
 
     p = sub.add_parser("router", help="a Zenoh router (zenoh-python) from a JSON5 config")

@@ -71,10 +71,14 @@ def test_instance_lists_parse_and_format():
 
 
 def test_airframes_per_process_rule_and_groups():
-    assert airframes_per_process(AUTO, 6, cpu_count=2) == 3
-    assert airframes_per_process(AUTO, 100, cpu_count=2) == 50
+    # one core for the ground, the airframe processes on the others
+    assert airframes_per_process(AUTO, 6, cpu_count=2) == 6
+    assert airframes_per_process(AUTO, 100, cpu_count=2) == 100
+    assert airframes_per_process(AUTO, 100, cpu_count=1) == 100
     assert airframes_per_process(AUTO, 1, cpu_count=8) == 1
-    assert airframes_per_process(AUTO, 7, cpu_count=2) == 4
+    assert airframes_per_process(AUTO, 6, cpu_count=8) == 1
+    assert airframes_per_process(AUTO, 7, cpu_count=3) == 4
+    assert airframes_per_process(AUTO, 24, cpu_count=5) == 6
     assert airframes_per_process(6, 6) == 6
     for bad in (0, -1, 7, "x"):
         with pytest.raises(ValueError, match="--airframes-per-process"):

@@ -192,6 +192,7 @@ def bench_run(quick: bool = False) -> dict:
         rows.append(row)
         # the same run with every process blocking for its datagrams (--spin-us 0)
         rows.append(run_case("paper", paper_dur, Path(tmp) / "paper-block", spin_us=0.0))
+        rows.append(run_case("paper", paper_dur, Path(tmp) / "paper-k3", per_process=3))
         rows.append(run_case("paper", paper_dur, Path(tmp) / "paper-auto", per_process="auto"))
         for n in (12, 24):
             rows.append(run_case(f"sphere-{n}", sphere_dur, Path(tmp) / f"s{n}",

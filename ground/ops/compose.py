@@ -550,8 +550,8 @@ def add_compose_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--airframes-per-process", type=per_process_arg, default=None,
                    metavar="K|auto",
                    help="one airframe service per K consecutive instances (quadswarm airframe "
-                        "--instances; default 1: one per aircraft; auto: ceil(N / the cores "
-                        "of the machine that generates the file))")
+                        "--instances; default 1: one per aircraft; auto: ceil(N / (the "
+                        "cores - 1) of the machine that generates the file))")
     p.add_argument("--scenario-dir", default=None, metavar="HOST_DIR",
                    help="mount source of /scenarios (default: the scenario's directory, "
                         "relative to the output file's directory, or docker/ for stdout)")

@@ -86,20 +86,22 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-#: ``--airframes-per-process auto``: aircraft per airframe process = ceil(N / cores), so
-#: there are about as many airframe processes as cores (each hosts its share of the swarm
-#: in one interpreter: ``sitl.vehicle.host``); 1 when N <= cores
+#: ``--airframes-per-process auto``: aircraft per airframe process = ceil(N / (cores - 1)):
+#: one core is the ground's, the airframe processes share the others (each hosts its share
+#: of the swarm in one interpreter: ``sitl.vehicle.host``); one host of all N on 2 cores, 1
+#: when N < cores. In lockstep the ground's step is the bottleneck: two hosts on the 2-core
+#: machine ran the paper at 1.1-1.4x where one ran it at 2.8-4.4x (docs/performance.md)
 AUTO = "auto"
 
 
 def airframes_per_process(value: int | str, n_aircraft: int,
                           cpu_count: int | None = None) -> int:
     """The number of vehicles per airframe process: ``value`` (>= 1, at most N) or, for
-    ``"auto"``, ceil(N / cpu_count) (cpu_count: ``os.cpu_count()``). ValueError naming the
-    flag for anything else."""
+    ``"auto"``, ceil(N / (cpu_count - 1)) (cpu_count: ``os.cpu_count()``; :data:`AUTO`).
+    ValueError naming the flag for anything else."""
     if value == AUTO:
         cores = cpu_count if cpu_count is not None else (os.cpu_count() or 1)
-        return max(1, math.ceil(n_aircraft / max(1, cores)))
+        return max(1, math.ceil(n_aircraft / max(1, cores - 1)))
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"--airframes-per-process {value!r}: need a whole number >= 1 or "
                          f"'{AUTO}'")
