@@ -297,3 +297,28 @@ def test_a_ground_whose_port_is_taken_says_so_and_exits():
     assert r.returncode == 2, r.stderr
     assert f"aircraft 2: cannot bind UDP 127.0.0.1:{port}" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("name", ["paper", "gentle", "sphere-12", "paper-smooth"])  # 40 s
+def test_local_references_in_compiled_blocks_are_the_python_objects_bits(name):
+    """The ground's references of a block of control steps (one compiled call) against the
+    Python objects at every time the lockstep asks for (time_usec * 1e-6, the next step's
+    (t_us + period) * 1e-6), through the pieces' breakpoints, and at odd times."""
+    from ground.service.references import BLOCK_STEPS, LocalReferences
+    from ground.sim.model import SwarmModel
+
+    sc = load_scenario(name)
+    model = SwarmModel(sc)
+    inst = list(range(sc.n_aircraft))
+    fast = LocalReferences(model, sc.reference.offsets_m, inst, period_us=4000)
+    slow = LocalReferences(model, sc.reference.offsets_m, inst)
+    assert fast._compiled is not None
+    times = [k * 4000 * 1e-6 for k in range(0, 3 * BLOCK_STEPS + 7)]
+    times += [(k * 4000 + 4000) * 1e-6 for k in range(5000, 5003)]  # a jump ahead
+    for b in model.reference.breakpoints:  # either side of every piece's start
+        times += [k * 4000 * 1e-6 for k in range(round(b * 250) - 3, round(b * 250) + 4)]
+    times += [0.0123456, 17.5, 1e-6 * 1234567]  # off the grid, inside and beyond a block
+    for t in times:
+        (e1, y1), (e2, y2) = fast.at(t), slow.at(t)
+        assert e1.tobytes() == e2.tobytes() and y1.tobytes() == y2.tobytes(), t
+    assert len(fast._block) == BLOCK_STEPS

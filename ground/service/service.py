@@ -203,7 +203,10 @@ class GroundService:
         self.members = Membership(self.all_ids)
         self.records = Records(scenario, model, self.all_ids,
                                logging=set(self.by_id) == set(self.all_ids))
-        refs = LocalReferences(model, scenario.reference.offsets_m, self.instances)
+        # the airframes' control step (Agent.period_us rounds it the same way): the
+        # references of a block of steps in one compiled call
+        refs = LocalReferences(model, scenario.reference.offsets_m, self.instances,
+                               period_us=int(round(1e6 / scenario.control_rate_hz)))
         self.profile = StepProfile()
         self.spin_s = 0.0 if realtime else spin_us * 1e-6
         self.lockstep: Lockstep | None = None

@@ -288,5 +288,18 @@ def reference_table(cr: CompiledReference, k0: int, m: int, rate_hz: float
     return centre, yaw
 
 
+@njit(**_JIT)
+def reference_at_times(cr: CompiledReference, times: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Centre (m, 5, 3) and yaw (m, 3) jets at the given times (s)."""
+    m = times.shape[0]
+    centre = np.empty((m, 5, 3))
+    yaw = np.empty((m, 3))
+    for j in range(m):
+        centre_at(cr, times[j], -1, centre[j])
+        yaw_at(cr, times[j], yaw[j])
+    return centre, yaw
+
+
 __all__ = ["CompiledReference", "centre_at", "compile_reference", "piece_index",
-           "reference_table", "yaw_at"]
+           "reference_at_times", "reference_table", "yaw_at"]
