@@ -42,7 +42,7 @@ def warm_caches(scenario, announce: str | None = None) -> float:
     try:
         Airframe(airframe_config_from_scenario(scenario, 0)).compile()
         model = SwarmModel(scenario)
-        refs = LocalReferences(model, scenario.reference.offsets_m, [0])
+        refs = LocalReferences.of_scenario(scenario, model, [0])  # its compiled blocks too
         warm_kernels(scenario, scenario.controller, refs, 0)
         warm_lockstep_kernels(scenario, scenario.controller, refs, 0)
         warm_records_kernels(model)

@@ -37,6 +37,13 @@ class LocalReferences:
         self._block_us = (0, -1)  # the block's first and last time, us
         self._centre = self._yaw = None
 
+    @classmethod
+    def of_scenario(cls, scenario, model, instances: list[int]) -> LocalReferences:
+        """The references of a scenario's ``instances``, in blocks of the scenario's control
+        step (the airframes' period, rounded as :attr:`Agent.period_us` rounds it)."""
+        return cls(model, scenario.reference.offsets_m, instances,
+                   period_us=int(round(1e6 / scenario.control_rate_hz)))
+
     def _jets(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The centre's (5, 3) and the yaw's (3,) jets at t."""
         j = self._block.get(t)

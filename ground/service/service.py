@@ -171,8 +171,8 @@ class GroundService:
         controller = controller or scenario.controller
         model = SwarmModel(scenario)
         if realtime:  # before this process shows itself on Zenoh (see warm_kernels)
-            warm_kernels(scenario, controller, LocalReferences(
-                model, scenario.reference.offsets_m, self.instances), self.instances[0])
+            warm_kernels(scenario, controller, LocalReferences.of_scenario(
+                scenario, model, self.instances), self.instances[0])
             warm_records_kernels(model)
         # The sockets first: a port in use is a clear error before any Zenoh session (whose
         # threads would keep a failed process from exiting).
@@ -203,10 +203,8 @@ class GroundService:
         self.members = Membership(self.all_ids)
         self.records = Records(scenario, model, self.all_ids,
                                logging=set(self.by_id) == set(self.all_ids))
-        # the airframes' control step (Agent.period_us rounds it the same way): the
-        # references of a block of steps in one compiled call
-        refs = LocalReferences(model, scenario.reference.offsets_m, self.instances,
-                               period_us=int(round(1e6 / scenario.control_rate_hz)))
+        refs = LocalReferences.of_scenario(scenario, model, self.instances)
+        refs.at(0.0)  # its compiled kernel loaded now, not in the first step
         self.profile = StepProfile()
         self.spin_s = 0.0 if realtime else spin_us * 1e-6
         self.lockstep: Lockstep | None = None
