@@ -322,3 +322,39 @@ def test_local_references_in_compiled_blocks_are_the_python_objects_bits(name):
         (e1, y1), (e2, y2) = fast.at(t), slow.at(t)
         assert e1.tobytes() == e2.tobytes() and y1.tobytes() == y2.tobytes(), t
     assert len(fast._block) == BLOCK_STEPS
+
+
+def test_records_rows_in_machine_code_are_the_model_log_rows():
+    """Records.stream's compiled rows (ground.sim.log_kernel, references of the stream's
+    rows in one call) against SwarmModel.log_row, bit for bit, for the steps a lockstep
+    ground records (agents in two batches, as two processes' halves would come)."""
+    from types import SimpleNamespace
+
+    from ground.control.exact import DIAG_SIZE, S1_GUARD, S1_SIZE
+    from ground.service.records import Records
+    from ground.sim.model import Diagnostics, SwarmModel
+
+    sc = load_scenario("paper")
+    model = SwarmModel(sc)
+    n = model.n
+    agents = [SimpleNamespace(instance=i, aircraft_id=i + 1) for i in range(n)]
+    rec = Records(sc, model, list(range(1, n + 1)), logging=True)
+    assert rec._cr is not None
+    rng = np.random.default_rng(5)
+    want = []
+    for step in range(0, 40):
+        t = (step * 4000 + 40_000_000) * 1e-6  # either side of the 40 s breakpoint
+        X = model.initial_states() + rng.normal(size=(n, 13))
+        S1, DIAG = rng.normal(size=(n, S1_SIZE)), rng.normal(size=(n, DIAG_SIZE))
+        rot, sat = rng.normal(size=(n, 4)), rng.integers(0, 5, n)
+        use = np.ones((n, n), dtype=bool)
+        for lo, hi in ((0, 2), (2, n)):
+            rec.record(agents[lo:hi], t, step, X[lo:hi], rot[lo:hi], sat[lo:hi], S1[lo:hi],
+                       DIAG[lo:hi], X[:, :3], use[lo:hi], np.arange(1, n + 1))
+        if step % rec.out_every == 0:
+            want.append(model.log_row(t, X, Diagnostics(S1, rot, DIAG),
+                                      extra=np.stack([sat, S1[:, S1_GUARD]], axis=1)))
+    rec.stream()
+    assert len(rec.rows) == len(want) == 8
+    for got, w in zip(rec.rows, want, strict=True):
+        assert got.tobytes() == w.tobytes()

@@ -26,8 +26,10 @@ import numpy as np
 from ground.control.exact import D_ATT_ERR, S1_ACTIVE, S1_CHI_MIN, S1_GUARD
 from ground.output.log import LogWriter, log_columns
 from ground.service.agent import Agent
+from ground.sim.log_kernel import log_row_into, row_size
 from ground.sim.metrics import RunStats, run_summary, switch_steps
 from ground.sim.model import Diagnostics, SimResult, SwarmModel
+from ground.sim.reference_kernel import compile_reference, reference_at_times
 
 SUMMARY = "summary.json"
 INCOMPLETE_SUMMARY = "summary.incomplete.json"
@@ -93,6 +95,10 @@ class Records:
         self.latency_us: list[float] = []
         self.writer: BackgroundLog | None = None
         self._streamed = 0  # rows already written to the log
+        # the rows in machine code (ground.sim.log_kernel: SwarmModel.log_row's bits), the
+        # references of a stream's rows in one call; None: the Python method
+        self._cr = compile_reference(model.reference) if logging else None
+        self._offsets = np.ascontiguousarray(model.reference.offsets_m, dtype=float)
 
     def open_log(self, out_dir: Path) -> None:
         """Start streaming the log into ``out_dir`` (a previous run's outputs removed
@@ -105,9 +111,15 @@ class Records:
 
     def stream(self) -> None:
         """Make the complete log rows and append them to the log file."""
-        for t, slot in self.complete_rows:
-            self._emit_row(t, slot)
+        done = self.complete_rows
         self.complete_rows = []
+        if done and self._cr is not None:
+            centre, yaw = reference_at_times(self._cr, np.array([t for t, _ in done]))
+            for j, (t, slot) in enumerate(done):
+                self._emit_row(t, slot, (centre[j, 0], yaw[j, 0]))
+        else:
+            for t, slot in done:
+                self._emit_row(t, slot)
         if self.writer is not None and len(self.rows) > self._streamed:
             self.writer.write_rows(np.array(self.rows[self._streamed:]))
             self._streamed = len(self.rows)
@@ -146,7 +158,9 @@ class Records:
         self.stats.flush()
         self.stream()
 
-    def _emit_row(self, t: float, slot: dict) -> None:
+    def _emit_row(self, t: float, slot: dict, ref: tuple | None = None) -> None:
+        """The log row of time t from a complete slot; ``ref``: the reference centre's
+        position and yaw at t for the compiled row (None: :meth:`SwarmModel.log_row`)."""
         n = self.n
         chunks: dict[int, tuple] = {}  # id -> (chunk, instances, its rows)
         for inst in range(n):
@@ -161,8 +175,14 @@ class Records:
         for chunk, insts, rows in chunks.values():
             for dst, src in zip((X, S1, DIAG, ROT, sat), chunk, strict=True):
                 dst[insts] = src[rows]
-        self.rows.append(self.model.log_row(t, X, Diagnostics(S1, ROT, DIAG),
-                                            extra=np.stack([sat, S1[:, S1_GUARD]], axis=1)))
+        if ref is None:
+            row = self.model.log_row(t, X, Diagnostics(S1, ROT, DIAG),
+                                     extra=np.stack([sat, S1[:, S1_GUARD]], axis=1))
+        else:
+            row = np.empty(row_size(n, True))
+            log_row_into(t, X, S1, ROT, DIAG, ref[0], self._offsets, ref[1],
+                         sat, True, row)
+        self.rows.append(row)
         self.stats.separation(t, X)
 
     def columns(self) -> list[str]:

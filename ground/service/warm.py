@@ -13,8 +13,10 @@ from ground.control.agent import AircraftControl
 from ground.control.batch import BatchControl, normalised_controls
 from ground.control.exact import DIAG_SIZE, S1_GUARD, S1_SIZE
 from ground.service.references import LocalReferences
+from ground.sim.log_kernel import log_row_into, row_size
 from ground.sim.metrics import RunStats
 from ground.sim.model import Diagnostics, SwarmModel
+from ground.sim.reference_kernel import compile_reference, reference_at_times
 from protocol.zenoh_schema import PAYLOAD_FLOATS
 from sitl.model.state import POS, QUAT, RATE, VEL
 
@@ -63,6 +65,12 @@ def warm_records_kernels(model: SwarmModel) -> None:
     sat = np.zeros(n, dtype=np.int64)
     model.log_row(0.0, X, Diagnostics(S1, np.zeros((n, 4)), DIAG),
                   extra=np.stack([sat, S1[:, S1_GUARD]], axis=1))
+    log_row_into(0.0, X, S1, np.zeros((n, 4)), DIAG, np.zeros(3),
+                 np.ascontiguousarray(model.reference.offsets_m, dtype=float), 0.0, sat, True,
+                 np.empty(row_size(n, True)))  # the rows Records.stream makes
+    cr = compile_reference(model.reference)
+    if cr is not None:
+        reference_at_times(cr, np.zeros(1))
 
 
 def warm_lockstep_kernels(scenario, controller: str, references: LocalReferences,
