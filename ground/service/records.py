@@ -180,8 +180,10 @@ class Records:
                                      extra=np.stack([sat, S1[:, S1_GUARD]], axis=1))
         else:
             row = np.empty(row_size(n, True))
+            # float: one compiled kind for every caller's sat (int64 in lockstep, float64
+            # with an autopilot); a new kind compiled in a real-time loop stalls it
             log_row_into(t, X, S1, ROT, DIAG, ref[0], self._offsets, ref[1],
-                         sat, True, row)
+                         np.asarray(sat, dtype=float), True, row)
         self.rows.append(row)
         self.stats.separation(t, X)
 

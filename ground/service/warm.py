@@ -66,8 +66,8 @@ def warm_records_kernels(model: SwarmModel) -> None:
     model.log_row(0.0, X, Diagnostics(S1, np.zeros((n, 4)), DIAG),
                   extra=np.stack([sat, S1[:, S1_GUARD]], axis=1))
     log_row_into(0.0, X, S1, np.zeros((n, 4)), DIAG, np.zeros(3),
-                 np.ascontiguousarray(model.reference.offsets_m, dtype=float), 0.0, sat, True,
-                 np.empty(row_size(n, True)))  # the rows Records.stream makes
+                 np.ascontiguousarray(model.reference.offsets_m, dtype=float), 0.0,
+                 sat.astype(float), True, np.empty(row_size(n, True)))  # Records.stream's
     cr = compile_reference(model.reference)
     if cr is not None:
         reference_at_times(cr, np.zeros(1))
