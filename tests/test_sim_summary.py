@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -85,3 +87,44 @@ def test_unrunnable_exact_methods_are_refused_at_load(method, tmp_path):
     assert str(path) in msg and "simulation.exact_method" in msg and "RK45" in msg
     if method in IMPLICIT_METHODS:
         assert "implicit" in msg and "Jacobian" in msg
+
+
+def _closest_seen_numpy(NB, P, use):
+    """RunStats' closest neighbour seen as it was computed before closest_seen."""
+    d2 = ((NB[:, None, :, :] - P[:, :, None, :]) ** 2).sum(axis=3)
+    d2[:, ~use] = math.inf
+    k, i, j = np.unravel_index(int(d2.argmin()), d2.shape)
+    return d2[k, i, j], k, i, j
+
+
+def test_closest_seen_is_the_masked_argmin():
+    """closest_seen against numpy's masked table and argmin: random steps, ties (the first
+    in (k, i, j) order), a masked NaN (ignored), a used NaN (no answer), nothing used."""
+    from ground.sim.metrics import closest_seen
+
+    rng = np.random.default_rng(3)
+    for trial in range(60):
+        steps, m, M = rng.integers(1, 9), rng.integers(1, 5), rng.integers(1, 7)
+        NB = rng.normal(size=(steps, M, 3)) * 10
+        P = rng.normal(size=(steps, m, 3)) * 10
+        if trial % 3 == 0:  # ties: whole-number positions on a small grid
+            NB, P = np.round(NB / 10), np.round(P / 10)
+        use = rng.random((m, M)) < 0.6
+        want = _closest_seen_numpy(NB, P, use)
+        got = closest_seen(NB, P, use)
+        if use.any():
+            assert got[0] == want[0] and got[1:] == tuple(int(x) for x in want[1:])
+        else:
+            assert got == (math.inf, -1, -1, -1) and want[0] == math.inf
+    NB = rng.normal(size=(4, 3, 3))
+    P = rng.normal(size=(4, 2, 3))
+    use = np.ones((2, 3), dtype=bool)
+    use[1, 2] = False
+    NB[2, 2] = math.nan  # neighbour 2 at step 2: pair (0, 2) is used, (1, 2) masked
+    d2, k, i, j = _closest_seen_numpy(NB, P, use)
+    assert math.isnan(d2)  # numpy's argmin stops at the NaN: no update followed
+    assert closest_seen(NB, P, use) == (math.inf, -1, -1, -1)
+    use[0, 2] = False  # the NaN only where it is masked: ignored by both
+    want = _closest_seen_numpy(NB, P, use)
+    got = closest_seen(NB, P, use)
+    assert got[0] == want[0] and got[1:] == tuple(int(x) for x in want[1:])

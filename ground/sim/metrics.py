@@ -124,6 +124,32 @@ def fold_separation(sep: np.ndarray, t: float, X: np.ndarray) -> None:
                 sep[0], sep[1], sep[2], sep[3] = d, i, j, t
 
 
+@njit(cache=True)
+def closest_seen(NB: np.ndarray, P: np.ndarray, use: np.ndarray
+                 ) -> tuple[float, int, int, int]:
+    """The closest neighbour seen over steps: the smallest squared distance between own
+    position ``P[k, i]`` (steps k, agents i) and neighbour position ``NB[k, j]`` over the
+    pairs ``use[i, j]``, and its (k, i, j); numpy's ``argmin`` of the masked table
+    ``((NB[:, None] - P[:, :, None]) ** 2).sum(axis=3)`` without making it (256 steps of
+    100 aircraft were a 61 MB temporary): the first smallest in (k, i, j) order, and no
+    answer (inf, -1, -1, -1) when a used pair is NaN (argmin would stop there)."""
+    best, bk, bi, bj = math.inf, -1, -1, -1
+    for k in range(NB.shape[0]):
+        for i in range(P.shape[1]):
+            for j in range(NB.shape[1]):
+                if not use[i, j]:
+                    continue
+                dx = NB[k, j, 0] - P[k, i, 0]
+                dy = NB[k, j, 1] - P[k, i, 1]
+                dz = NB[k, j, 2] - P[k, i, 2]
+                d2 = dx * dx + dy * dy + dz * dz  # numpy's sum of three: the same bits
+                if d2 != d2:
+                    return math.inf, -1, -1, -1
+                if d2 < best or bk < 0:
+                    best, bk, bi, bj = d2, k, i, j
+    return best, bk, bi, bj
+
+
 def _finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
@@ -325,12 +351,11 @@ class RunStats:
                    ROT.astype(float), SAT.astype(np.int64), GUARD.astype(float), ACT, CHI,
                    ATT.astype(float))
         if NB.shape[1]:
-            d2 = ((NB[:, None, :, :] - P[:, :, None, :]) ** 2).sum(axis=3)
-            d2[:, ~b["use"]] = math.inf
-            k, i, j = np.unravel_index(int(d2.argmin()), d2.shape)
-            if d2[k, i, j] < self.seen[0] ** 2:
-                self.seen = (math.sqrt(d2[k, i, j]), b["ids"][i], int(b["nb_ids"][j]),
-                             float(t[k]))
+            d2, k, i, j = closest_seen(np.ascontiguousarray(NB, dtype=float),
+                                       np.ascontiguousarray(P, dtype=float),
+                                       np.ascontiguousarray(b["use"], dtype=np.bool_))
+            if k >= 0 and d2 < self.seen[0] ** 2:
+                self.seen = (math.sqrt(d2), b["ids"][i], int(b["nb_ids"][j]), float(t[k]))
 
     def separation(self, t, X) -> None:
         d, i, j = pairwise_min_distance(X[:, POS])
