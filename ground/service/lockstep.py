@@ -201,6 +201,7 @@ class Lockstep:
         self.step = -1
         self.n_telemetry = 0  # telemetry arrivals since the last step began (a cheap gate)
         self.deferred: tuple | None = None  # the last commanded step's bookkeeping
+        self.n_commanded = 0  # command rounds sent (the agents' ``done`` changes with one)
         self.f_max = np.zeros(0)
         self.reversible = np.zeros(0, dtype=bool)
         # the current step's arrays (made when its rounds begin)
@@ -461,6 +462,7 @@ class Lockstep:
         latency = self.records.latency_us
         for i, a in enumerate(agents):
             latency.append(a.commanded(rotors[i], frames[i], t_sent[i], self.duration_s))
+        self.n_commanded += 1
         self.spin_until = t_sent[-1] + self.spin_s
         self.round = 0
         self.t_progress = time.monotonic()
@@ -490,6 +492,7 @@ class Lockstep:
         for i, a in enumerate(agents):
             a.last_setpoint = at[i]
             latency.append(a.commanded(zero, frames[i], t_sent[i], self.duration_s))
+        self.n_commanded += 1
         self.spin_until = t_sent[-1] + self.spin_s
         self.round = 0
         self.t_progress = time.monotonic()

@@ -401,7 +401,15 @@ class GroundService:
         lock = self.lockstep
         agents = self.agents
         self.profile.reset()
-        while not self._stopping and not all(a.done for a in agents):
+        looked = -1  # the lockstep's commands when the agents' ``done`` was last looked at
+        while not self._stopping:
+            # ``done`` changes only with a command (Agent.commanded): in lockstep a look per
+            # command round, not one over every agent per poll (~100 polls a step at N = 100)
+            if lock is None or lock.n_commanded != looked:
+                if all(a.done for a in agents):
+                    break
+                if lock is not None:
+                    looked = lock.n_commanded
             if lock is None:  # real time
                 t0 = time.monotonic()
                 gc0 = self._gc.total_s
