@@ -304,7 +304,7 @@ def test_local_references_in_compiled_blocks_are_the_python_objects_bits(name):
     """The ground's references of a block of control steps (one compiled call) against the
     Python objects at every time the lockstep asks for (time_usec * 1e-6, the next step's
     (t_us + period) * 1e-6), through the pieces' breakpoints, and at odd times."""
-    from ground.service.references import BLOCK_STEPS, LocalReferences
+    from ground.service.references import BLOCK_BACK, BLOCK_STEPS, LocalReferences
     from ground.sim.model import SwarmModel
 
     sc = load_scenario(name)
@@ -322,6 +322,16 @@ def test_local_references_in_compiled_blocks_are_the_python_objects_bits(name):
         (e1, y1), (e2, y2) = fast.at(t), slow.at(t)
         assert e1.tobytes() == e2.tobytes() and y1.tobytes() == y2.tobytes(), t
     assert len(fast._block) == BLOCK_STEPS
+    # real time: agents of one process a step or two apart share a block
+    rt = LocalReferences(model, sc.reference.offsets_m, inst, period_us=4000)
+    for k in range(1000, 1300):
+        for lag in (0, 2, 1):
+            t = (k - lag) * 4000 * 1e-6
+            assert rt.at(t)[0].tobytes() == slow.at(t)[0].tobytes(), t
+        if k == 1000:
+            first = rt._block_us
+    assert first == ((1000 - BLOCK_BACK) * 4000, (1000 - BLOCK_BACK + BLOCK_STEPS - 1) * 4000)
+    assert rt.blocks_made == 2  # 300 steps: the first block and the one after it
 
 
 def test_records_rows_in_machine_code_are_the_model_log_rows():

@@ -16,8 +16,11 @@ import numpy as np
 from ground.sim.reference_kernel import compile_reference, reference_at_times
 
 _CACHE_SIZE = 4
-#: control steps of one compiled block of references (~1 s at 250 Hz)
+#: control steps of one compiled block of references (~1 s at 250 Hz), the first
+#: BLOCK_BACK of them before the time that asked for it (in real time the agents of a
+#: process are a step or two apart: one slightly behind needs no block of its own)
 BLOCK_STEPS = 256
+BLOCK_BACK = 4
 
 
 class LocalReferences:
@@ -36,6 +39,7 @@ class LocalReferences:
         self._block: dict[float, int] = {}  # time -> row of the block's jets
         self._block_us = (0, -1)  # the block's first and last time, us
         self._centre = self._yaw = None
+        self.blocks_made = 0
 
     @classmethod
     def of_scenario(cls, scenario, model, instances: list[int]) -> LocalReferences:
@@ -53,12 +57,15 @@ class LocalReferences:
             # a new block for a time of the airframes' clock beyond the block (one inside
             # it but off its grid is evaluated alone: no block per odd time)
             if t_us * 1e-6 == t and not first <= t_us <= last:
-                times_us = t_us + self.period_us * np.arange(BLOCK_STEPS, dtype=np.int64)
+                back = min(BLOCK_BACK, max(0, t_us) // self.period_us)
+                times_us = t_us + self.period_us * np.arange(-back, BLOCK_STEPS - back,
+                                                             dtype=np.int64)
                 times = times_us.astype(float) * 1e-6  # as the callers' int * 1e-6
                 self._centre, self._yaw = reference_at_times(self._compiled, times)
                 self._block = {float(x): i for i, x in enumerate(times)}
                 self._block_us = (int(times_us[0]), int(times_us[-1]))
-                j = 0
+                self.blocks_made += 1
+                j = back
         if j is not None:
             return self._centre[j], self._yaw[j]
         ref = self.reference
