@@ -162,6 +162,7 @@ def test_ground_flies_px4_style_autopilots_take_off_then_attitude_setpoints(tmp_
     err = s["final_position_error_m"]
     assert max(err.values() if isinstance(err, dict) else err) < 0.25, s
     assert s["departures"] == []
+    assert s["kernels_compiled_in_flight"] == []  # one would stall the real-time loop
 
 
 # -- ArduCopter's side -----------------------------------------------------------------

@@ -153,6 +153,7 @@ def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path, spin):
     assert proc.returncode == 0, proc.stderr + proc.stdout
     s = json.loads((out / "summary.json").read_text())
     assert s["mode"] == "distributed-lockstep" and s["completed"] is True
+    assert s["kernels_compiled_in_flight"] == []  # none loaded inside the timed loop
     want_spin = DEFAULT_SPIN_US if spin is None else 0.0
     assert s["spin_us"] == want_spin
     assert json.loads((out / "run.json").read_text())["spin_us"] == want_spin
@@ -277,6 +278,7 @@ def test_realtime_run_and_an_agent_killed_mid_run(swarm, tmp_path):
     assert main.returncode == 0, (tmp_path / "ground-main.log").read_text()
     s = json.loads((out / "summary.json").read_text())
     assert s["mode"] == "distributed-realtime" and s["completed"] is True
+    assert s["kernels_compiled_in_flight"] == []  # every kernel loaded before the loop
     assert [d["aircraft"] for d in s["departures"]] == [6]
     assert s["min_separation_seen_m"] > 10.0  # no collision among the flying aircraft
     assert s["command_latency_us"]["count"] > 1000

@@ -69,7 +69,13 @@ from ground.service.realtime import MAX_EXTRAPOLATION_S, RealTime
 from ground.service.records import Records, link_statistics
 from ground.service.references import LocalReferences
 from ground.service.startup import STARTUP_TIMEOUT_S, StartUp, finish_links
-from ground.service.warm import warm_kernels, warm_records_kernels
+from ground.service.warm import (
+    compiled_since,
+    kernel_signatures,
+    warm_kernels,
+    warm_lockstep_kernels,
+    warm_records_kernels,
+)
 from ground.sim.model import SwarmModel
 from ground.sim.progress import Progress
 from protocol import ports
@@ -170,10 +176,16 @@ class GroundService:
         self.startup_timeout = startup_timeout_s
         controller = controller or scenario.controller
         model = SwarmModel(scenario)
-        if realtime:  # before this process shows itself on Zenoh (see warm_kernels)
-            warm_kernels(scenario, controller, LocalReferences.of_scenario(
-                scenario, model, self.instances), self.instances[0])
-            warm_records_kernels(model)
+        # Every kernel the loop calls, loaded now (kernels_compiled_in_flight in the
+        # summary: one loaded in flight stalls a real-time loop and adds to a lockstep
+        # loop's time); in real time before this process shows itself on Zenoh
+        # (warm_kernels).
+        warm_refs = LocalReferences.of_scenario(scenario, model, self.instances)
+        if realtime:
+            warm_kernels(scenario, controller, warm_refs, self.instances[0])
+        else:
+            warm_lockstep_kernels(scenario, controller, warm_refs, self.instances[0])
+        warm_records_kernels(model)
         # The sockets first: a port in use is a clear error before any Zenoh session (whose
         # threads would keep a failed process from exiting).
         self.agents: list[Agent] = []
@@ -228,6 +240,7 @@ class GroundService:
         self.loop_start_unix = math.nan
         self.peak_rss_flight_kb = 0  # this process's peak resident memory when the loop ended
         self.holdups: list[dict] = []  # real time: loop iterations that took too long
+        self.compiled_in_flight: list[str] = []  # kernels first compiled in the loop
         self._gc = _GcClock()
         self._cpu_mark = 0.0
         self.progress = Progress(self.duration, f"ground {scenario.name}", progress)
@@ -259,6 +272,7 @@ class GroundService:
                     lock.prepare()
             if self.out_dir is not None:
                 self.records.open_log(self.out_dir)  # rows streamed from now on
+            kinds = kernel_signatures()
             t_loop = time.perf_counter()
             self.loop_start_unix = time.time()  # the first step (bench run: start-up)
             try:
@@ -268,6 +282,10 @@ class GroundService:
                 self.stalled = str(exc)
                 self.stop_reason = self.stop_reason or f"stalled: {exc}"
             self.loop_wall = time.perf_counter() - t_loop
+            self.compiled_in_flight = compiled_since(kinds)
+            if self.compiled_in_flight:
+                log.warning("numba kernels compiled or loaded in flight (not warmed): %s",
+                            ", ".join(self.compiled_in_flight))
             # before the outputs (matplotlib's figures add ~50 MB): what flying cost
             self.peak_rss_flight_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
             if self.ap is not None:
@@ -498,6 +516,7 @@ class GroundService:
                    "rejected": self.rejected(),
                    "stalled": self.stalled,
                    "loop_holdups": self.holdups,
+                   "kernels_compiled_in_flight": self.compiled_in_flight,
                    "gc": {"collections": self._gc.collections,
                           "total_s": round(self._gc.total_s, 4),
                           "longest_s": round(self._gc.longest_s, 4)},

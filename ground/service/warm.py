@@ -7,7 +7,10 @@ agents will call.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
+from numba.core.dispatcher import Dispatcher
 
 from ground.control.agent import AircraftControl
 from ground.control.batch import BatchControl, normalised_controls
@@ -93,4 +96,24 @@ def warm_lockstep_kernels(scenario, controller: str, references: LocalReferences
     pair_active(T, *pair_rows(np.array([0]), 2), use, bc.params.K, eta[0, 1], bc.b)
 
 
-__all__ = ["warm_kernels", "warm_lockstep_kernels", "warm_records_kernels"]
+def kernel_signatures() -> dict[str, int]:
+    """The compiled kinds of every numba kernel of this project loaded so far, by name. One
+    more after the warm-up is a kernel compiled (or loaded from numba's cache) in flight:
+    tens of milliseconds to seconds in the loop, which a real-time loop cannot afford."""
+    out = {}
+    for name, mod in list(sys.modules.items()):
+        if mod is None or not name.startswith(("ground.", "sitl.", "protocol.")):
+            continue
+        for obj in list(vars(mod).values()):
+            if isinstance(obj, Dispatcher):
+                out[f"{obj.py_func.__module__}.{obj.py_func.__name__}"] = len(obj.signatures)
+    return out
+
+
+def compiled_since(before: dict[str, int]) -> list[str]:
+    """The kernels with more compiled kinds now than in ``before``."""
+    return sorted(k for k, n in kernel_signatures().items() if n > before.get(k, 0))
+
+
+__all__ = ["compiled_since", "kernel_signatures", "warm_kernels", "warm_lockstep_kernels",
+           "warm_records_kernels"]
