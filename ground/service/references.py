@@ -90,4 +90,4 @@ class LocalReferences:
         return eta[self.row[instance]], psi
 
 
-__all__ = ["LocalReferences", "BLOCK_STEPS"]
+__all__ = ["LocalReferences", "BLOCK_BACK", "BLOCK_STEPS"]

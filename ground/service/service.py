@@ -180,11 +180,11 @@ class GroundService:
         # summary: one loaded in flight stalls a real-time loop and adds to a lockstep
         # loop's time); in real time before this process shows itself on Zenoh
         # (warm_kernels).
-        warm_refs = LocalReferences.of_scenario(scenario, model, self.instances)
+        refs = LocalReferences.of_scenario(scenario, model, self.instances)
         if realtime:
-            warm_kernels(scenario, controller, warm_refs, self.instances[0])
+            warm_kernels(scenario, controller, refs, self.instances[0])
         else:
-            warm_lockstep_kernels(scenario, controller, warm_refs, self.instances[0])
+            warm_lockstep_kernels(scenario, controller, refs, self.instances[0])
         warm_records_kernels(model)
         # The sockets first: a port in use is a clear error before any Zenoh session (whose
         # threads would keep a failed process from exiting).
@@ -215,8 +215,6 @@ class GroundService:
         self.members = Membership(self.all_ids)
         self.records = Records(scenario, model, self.all_ids,
                                logging=set(self.by_id) == set(self.all_ids))
-        refs = LocalReferences.of_scenario(scenario, model, self.instances)
-        refs.at(0.0)  # its compiled kernel loaded now, not in the first step
         self.profile = StepProfile()
         self.spin_s = 0.0 if realtime else spin_us * 1e-6
         self.lockstep: Lockstep | None = None

@@ -276,19 +276,6 @@ def yaw_at(cr: CompiledReference, t: float, out: np.ndarray) -> None:
 
 
 @njit(**_JIT)
-def reference_table(cr: CompiledReference, k0: int, m: int, rate_hz: float
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Centre (m, 5, 3) and yaw (m, 3) jets at the control times (k0 + j) / rate_hz."""
-    centre = np.empty((m, 5, 3))
-    yaw = np.empty((m, 3))
-    for j in range(m):
-        t = (k0 + j) / rate_hz
-        centre_at(cr, t, -1, centre[j])
-        yaw_at(cr, t, yaw[j])
-    return centre, yaw
-
-
-@njit(**_JIT)
 def reference_at_times(cr: CompiledReference, times: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray]:
     """Centre (m, 5, 3) and yaw (m, 3) jets at the given times (s)."""
@@ -299,6 +286,16 @@ def reference_at_times(cr: CompiledReference, times: np.ndarray
         centre_at(cr, times[j], -1, centre[j])
         yaw_at(cr, times[j], yaw[j])
     return centre, yaw
+
+
+@njit(**_JIT)
+def reference_table(cr: CompiledReference, k0: int, m: int, rate_hz: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Centre (m, 5, 3) and yaw (m, 3) jets at the control times (k0 + j) / rate_hz."""
+    times = np.empty(m)
+    for j in range(m):
+        times[j] = (k0 + j) / rate_hz
+    return reference_at_times(cr, times)
 
 
 __all__ = ["CompiledReference", "centre_at", "compile_reference", "piece_index",
