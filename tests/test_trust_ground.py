@@ -195,9 +195,13 @@ def test_a_full_zenoh_queue_never_blocks_the_ground_that_drains_it(tmp_path):
         deadline = time.monotonic() + 10
         while not list(z.info.peers_zid()) and time.monotonic() < deadline:
             time.sleep(0.05)
-        time.sleep(0.5)  # the subscriber's declaration reaches the flooding session
         pub = z.declare_publisher(state_key("t", 2),
                                   congestion_control=zenoh.CongestionControl.BLOCK)
+        # the ground's subscriber known to the flooding session (a fixed 0.5 s was not
+        # always enough on a loaded machine: the flood then went to nobody)
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert pub.matching_status.matching, "the ground's subscriber never matched"
         flood = threading.Thread(target=lambda: [
             pub.put(encode_state(2, k, 0.0, 1, 0, state)) for k in range(n_flood)],
             daemon=True)
