@@ -23,7 +23,7 @@ import zenoh
 from ground.ops.launcher import DEFAULT_SPIN_US
 from ground.output.log import Log, read_log
 from ground.scenario.loader import load_scenario
-from ground.service.profile import PHASES
+from ground.service.profile import INNER, PHASES
 from ground.sim.fixed_step import run_fixed_step
 from ground.sim.metrics import SUMMARY_KEYS
 from protocol import ports
@@ -173,9 +173,15 @@ def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path, spin):
     assert s["zenoh_samples_received"] >= 6 * 1500  # round 1 of every step, at least
     # where the ground's steps went: every phase measured, together the loop's wall time
     prof = s["step_profile_us"]
-    assert set(prof) == {*PHASES, "waiting", "steps"} and prof["steps"] == 1501
+    assert set(prof) == {*PHASES, "waiting", "steps", "inner"} and prof["steps"] == 1501
     assert all(prof[k] >= 0.0 for k in (*PHASES, "waiting"))
     assert prof["telemetry"] > 0 and prof["control"] > 0 and prof["command"] > 0
+    # the parts inside the phases: the compiled passes within control, the derivative
+    # rounds' puts within publish (the paper's pairs come near: rounds 2 and 3 publish)
+    inner = prof["inner"]
+    assert set(inner) == set(INNER)
+    assert 0.0 < inner["kernels"] <= prof["control"]
+    assert 0.0 < inner["derivative_puts"] <= prof["publish"]
     per_step = sum(prof[k] for k in (*PHASES, "waiting"))
     assert per_step == pytest.approx(1e6 * s["loop_wall_s"] / 1501, rel=1e-3)
     assert (out / "figures" / "fig1_trajectories.png").exists()

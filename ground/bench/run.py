@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ground.bench.bound import compiled_bound, physics_cost, signing_cost
 from ground.bench.chain import null_chain
 from ground.bench.steal import cpu_times, steal_percent
 from ground.ops.launcher import DEFAULT_SPIN_US, Launcher, airframes_per_process
@@ -231,6 +232,7 @@ def bench_run(quick: bool = False) -> dict:
           f"{wake['send_to_awake_process_us']:.1f} us when it is awake (median); a lockstep "
           f"step wakes every airframe process and the ground")
     floor = chain_floor(rows, quick)
+    bounds = compiled_bounds(rows, floor, quick)
     for r in rows:
         steps = r["sim_s"] * 250.0
         r["ground_cpu_ms_per_step"] = 1e3 * r["ground_cpu_s"] / steps
@@ -246,7 +248,32 @@ def bench_run(quick: bool = False) -> dict:
     for r in rows:
         p = r["ground_step_profile_us"]
         print(f"{r['case']:<44} " + " ".join(f"{p.get(k, math.nan):>9.1f}" for k in names))
-    return {"rows": rows, "wakeup": wake, "null_chain": floor}
+    return {"rows": rows, "wakeup": wake, "null_chain": floor, "compiled_bound": bounds}
+
+
+def compiled_bounds(rows: list[dict], floors: list[dict], quick: bool = False) -> dict:
+    """The compiled bound of every case (``ground.bench.bound``), printed with its parts."""
+    sig = signing_cost(2000 if quick else 20000)
+    print(f"\nthe compiled bound: the floor plus what no Python is in (ground.bench.bound; "
+          f"a signature's SHA-256: ODOMETRY {sig['odometry_us']:.2f} us, HIL_ACTUATOR_CONTROLS "
+          f"{sig['controls_us']:.2f} us), us per step:")
+    print(f"{'case':<44} {'floor':>7} {'kernels':>7} {'puts':>7} {'signing':>7} "
+          f"{'physics':>7} {'bound':>7} {'bound x':>7} {'step':>7} {'x':>6} {'Python':>6}")
+    physics: dict[tuple[str, int], float] = {}
+    out = []
+    for r, f in zip(rows, floors, strict=True):
+        key = (r["case"].split(",")[0], r["airframes_per_process"])
+        if key not in physics:
+            physics[key] = physics_cost(load_scenario(key[0]), key[1], 200 if quick else 2000)
+        b = compiled_bound(r, f["mean_us"], sig, physics[key])
+        b["case"] = r["case"]
+        out.append(b)
+        print(f"{r['case']:<44} {b['floor_us']:>7.0f} {b['kernels_us']:>7.0f} "
+              f"{b['derivative_puts_us']:>7.0f} {b['signing_us']:>7.0f} {b['physics_us']:>7.0f} "
+              f"{b['bound_us']:>7.0f} {b['bound_real_time_factor']:>7.1f} {b['step_us']:>7.0f} "
+              f"{r['sim_s_per_wall_s']:>6.2f} {100 * b['python_share']:>5.0f}%")
+    print("Python: the share of the case's step that is none of those parts")
+    return {"signing": sig, "cases": out}
 
 
 def chain_floor(rows: list[dict], quick: bool = False) -> list[dict]:

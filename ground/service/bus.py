@@ -30,6 +30,7 @@ import logging
 import os
 import threading
 from dataclasses import dataclass, field
+from time import perf_counter
 
 import zenoh
 
@@ -120,6 +121,7 @@ class SwarmBus:
         self.samples_rx = 0
         self.samples_tx = 0
         self.samples_bad = 0
+        self.put_s = 0.0  # wall time inside Zenoh's put of the state samples (the profile's)
         self._key_ids: dict[str, int] = {}
         self._pubs = {i: self.session.declare_publisher(state_key(swarm, i))
                       for i in self.local_ids}
@@ -238,6 +240,11 @@ class SwarmBus:
         return out
 
     def membership_changes(self) -> tuple[list[int], list[int]]:
+        """The aircraft that arrived and departed since the last call."""
+        # Called on every poll: nothing changed is seen without the lock (a list's length
+        # is read atomically; a change appended meanwhile is taken at the next call).
+        if not (self.arrived or self.departed):
+            return [], []
         with self._lock:
             arrived, departed = self.arrived, self.departed
             self.arrived, self.departed = [], []
@@ -256,7 +263,9 @@ class SwarmBus:
             payload = sample
         else:
             payload, aircraft_id = sample.encode(), sample.aircraft_id
+        t0 = perf_counter()
         self._pubs[aircraft_id].put(payload)
+        self.put_s += perf_counter() - t0
         if echo:
             self._own.append(payload)
         else:

@@ -235,8 +235,10 @@ class Lockstep:
         if not agents:
             return
         rows = [i for i, p in enumerate(self.publish) if p]
+        put0 = self.bus.put_s
         self._publish(agents, order, self.X[rows], np.array([a.acc for a in agents]),
                       np.array([a.jerk for a in agents]) if order >= 3 else None)
+        self.profile.inner["derivative_puts"] += self.bus.put_s - put0
 
     def _publish(self, agents: list[Agent], order: int, X: np.ndarray,
                  acc: np.ndarray | None = None, jerk: np.ndarray | None = None) -> None:
@@ -401,6 +403,7 @@ class Lockstep:
             T, have, _ = tab
             bc = self.batch
             prof = self.profile.s
+            inner = self.profile.inner
             if self.round == 1:
                 if not all(have[j] >= 1 for j in self.need):
                     return
@@ -410,6 +413,7 @@ class Lockstep:
                 # may read, decided from the samples both agents of a pair have.
                 active = pair_active(T, self.pair_lo, self.pair_hi, self.use, bc.params.K,
                                      self.eta[0, 1], bc.b)
+                inner["kernels"] += time.perf_counter() - t0
                 self.need = np.flatnonzero(active.any(axis=0)).tolist()
                 self.publish = active.any(axis=1).tolist()
                 for i, a in enumerate(agents):
@@ -427,6 +431,7 @@ class Lockstep:
                     return
                 t0 = time.perf_counter()
                 jerk = bc.pass_jerk(self.X, T, self.use, self.eta, self.psi)
+                inner["kernels"] += time.perf_counter() - t0
                 for i, a in enumerate(agents):
                     a.jerk = jerk[i]
                     a.round = 3
@@ -450,6 +455,7 @@ class Lockstep:
         agents = self.agents
         t0 = time.perf_counter()
         rotors, sat = self.batch.command(self.X, T, self.use, self.eta, self.psi)
+        self.profile.inner["kernels"] += time.perf_counter() - t0
         ctl, rotors = normalised_controls(rotors, self.f_max, self.reversible)
         t1 = time.perf_counter()
         ctl = ctl.tolist()
@@ -481,6 +487,7 @@ class Lockstep:
         t0 = time.perf_counter()
         at = self.batch.attitude(self.X, T, self.use, self.eta, self.psi, self.lead).copy()
         t1 = time.perf_counter()
+        self.profile.inner["kernels"] += t1 - t0
         frames = [a.setpoint_frame(at[i]) for i, a in enumerate(agents)]
         t_sent = []
         for a, f in zip(agents, frames, strict=True):
