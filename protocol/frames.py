@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 S = 1.0 / math.sqrt(2.0)
 T_EARTH = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # ENU <-> NED
@@ -32,7 +33,7 @@ __all__ = [
     "enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu", "quat_paper_to_ned",
     "quat_ned_to_paper", "euler_paper_to_ned", "euler_ned_to_paper", "quat_to_matrix",
     "euler_from_quat_ned", "state_to_mavlink", "state_from_odometry",
-    "state_from_local_position", "wrap_pi",
+    "state_from_local_position", "states_from_odometry_rows", "wrap_pi",
 ]
 
 
@@ -153,6 +154,31 @@ def state_from_odometry(pos_ned, q_ned_frd, vel_frd, rates_frd) -> np.ndarray:
         2 * (x * z - w * y) * u + 2 * (y * z + w * x) * v_
         + (w * w - x * x - y * y + z * z) * wz,
         w, x, y, z, rates_frd[0], -rates_frd[1], -rates_frd[2]), dtype=float)
+
+
+@njit(cache=True)
+def states_from_odometry_rows(F: np.ndarray, out: np.ndarray) -> None:
+    """:func:`state_from_odometry` of many ODOMETRY messages in one compiled pass, bit for
+    bit (the same operations in the same order): ``F`` (n, 13) holds each message's fields
+    in wire order (x, y, z, q[4], vx, vy, vz, rollspeed, pitchspeed, yawspeed), ``out``
+    (n, 13) gets the paper states."""
+    for i in range(F.shape[0]):
+        f = F[i]
+        a, b, c, d = f[3], f[4], f[5], f[6]
+        w, x, y, z = S * (a + d), S * (b + c), S * (b - c), S * (a - d)
+        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w * n, x * n, y * n, z * n
+        u, v_, wz = f[7], -f[8], -f[9]
+        o = out[i]
+        o[0], o[1], o[2] = f[1], f[0], -f[2]
+        o[3] = ((w * w + x * x - y * y - z * z) * u + 2.0 * (x * y - w * z) * v_
+                + 2.0 * (x * z + w * y) * wz)
+        o[4] = (2.0 * (x * y + w * z) * u + (w * w - x * x + y * y - z * z) * v_
+                + 2.0 * (y * z - w * x) * wz)
+        o[5] = (2.0 * (x * z - w * y) * u + 2.0 * (y * z + w * x) * v_
+                + (w * w - x * x - y * y + z * z) * wz)
+        o[6], o[7], o[8], o[9] = w, x, y, z
+        o[10], o[11], o[12] = f[10], -f[11], -f[12]
 
 
 def state_from_local_position(pos_ned, vel_ned, q_ned_frd, rates_frd) -> np.ndarray:

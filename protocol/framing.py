@@ -13,6 +13,8 @@ import struct
 from collections.abc import Sequence
 from typing import NamedTuple
 
+import numpy as np
+
 from protocol.mavlink import NAN21, M
 
 _MAP = M.mavlink_map
@@ -197,6 +199,28 @@ def fast_odometry(data: bytes, signed: bool = False) -> Odometry | None:
     return None if plen is None else _odometry(data, plen)
 
 
+#: the first fields of ODOMETRY's payload as numpy reads them: ``time_usec``, then the 13
+#: floats :func:`protocol.frames.states_from_odometry_rows` takes (the ground's batch)
+ODOMETRY_HEAD_DTYPE = np.dtype([("time_usec", "<u8"), ("f", "<f4", (13,))])
+ODOMETRY_HEAD_SIZE = ODOMETRY_HEAD_DTYPE.itemsize
+_Q = struct.Struct("<Q")
+
+
+def lone_odometry_head(data: bytes, signed: bool = False) -> tuple[int, bytes] | None:
+    """``(time_usec, head)`` of a datagram :func:`fast_odometry` would decode: ``head`` the
+    payload's first :data:`ODOMETRY_HEAD_SIZE` bytes (``ODOMETRY_HEAD_DTYPE``; MAVLink 2's
+    trimmed zeros put back); None for anything else. The signature is the caller's to
+    check, as for :func:`fast_odometry`."""
+    plen = _lone_frame(data, _ODO_ID, _ODO_EXTRA, signed)
+    if plen is None:
+        return None
+    if plen >= ODOMETRY_HEAD_SIZE:
+        head = data[10:10 + ODOMETRY_HEAD_SIZE]
+    else:
+        head = data[10:10 + plen] + bytes(ODOMETRY_HEAD_SIZE - plen)
+    return _Q.unpack_from(head)[0], head
+
+
 def _lone_frame(data: bytes, msgid: int, crc_extra: int, signed: bool) -> int | None:
     """The payload length when ``data`` is exactly one MAVLink 2 frame of ``msgid``,
     unsigned (``signed``: signed), with a valid checksum; None otherwise."""
@@ -263,6 +287,7 @@ HIL_ACTUATOR_CONTROLS = (_HIL_ID, _HIL_EXTRA)
 
 
 __all__ = ["Frame", "Junk", "JUNK_KINDS", "Odometry", "scan_frames", "frame_v2",
-           "odometry_payload", "fast_odometry", "odometry_of_frame",
+           "odometry_payload", "fast_odometry", "odometry_of_frame", "lone_odometry_head",
+           "ODOMETRY_HEAD_DTYPE", "ODOMETRY_HEAD_SIZE",
            "fast_hil_actuator_controls",
            "hil_actuator_controls_payload", "HIL_ACTUATOR_CONTROLS"]

@@ -42,10 +42,13 @@ RATE_HZ = 250.0
 _ODOMETRY = (M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLink_odometry_message.crc_extra)
 
 
-def _median_us(f, reps: int) -> float:
+def _median_us(f, reps: int, setup=None) -> float:
+    """The median wall time of ``f()`` (``setup()`` before each, not timed)."""
     f()
     out = np.empty(reps)
     for i in range(reps):
+        if setup is not None:
+            setup()
         t0 = time.perf_counter()
         f()
         out[i] = time.perf_counter() - t0
@@ -97,12 +100,17 @@ def physics_cost(scenario, rows: int, reps: int = 2000) -> float:
         br.landed[i] = False
     idx = np.arange(rows, dtype=np.int64)
     ev = np.zeros(rows, dtype=np.int64)
+    X0, motor0 = br.X.copy(), br.motor.copy()
+
+    def setup() -> None:  # every call from the scenario's initial states
+        br.X[:] = X0
+        br.motor[:] = motor0
 
     def step() -> None:
         advance_rows(br.X, br.motor, br.cmd, br.P, br.frozen, br.landed, idx, nsub, ev)
 
-    us = _median_us(step, reps)
-    if not np.all(np.isfinite(br.X)) or np.any(br.frozen):
+    us = _median_us(step, reps, setup)
+    if np.any(br.frozen) or not np.all(np.isfinite(br.X)):  # frozen stays once set
         raise RuntimeError("physics_cost: the bodies did not stay in flight")
     return us
 

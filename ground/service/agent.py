@@ -42,6 +42,7 @@ from protocol.framing import (
     HIL_ACTUATOR_CONTROLS,
     fast_odometry,
     hil_actuator_controls_payload,
+    lone_odometry_head,
     odometry_of_frame,
 )
 from protocol.link import MavlinkLink, udp_socket
@@ -121,6 +122,7 @@ class Agent:
     time_s: float = 0.0
     time_usec: int = -1
     t_rx: float = 0.0  # perf_counter of the step's telemetry
+    held_usec: int = -1  # the step whose telemetry waits in a batch (Lockstep.held), if any
     state: np.ndarray | None = None  # (13,) paper state (sitl.model.state layout)
     acc: np.ndarray | None = None
     jerk: np.ndarray | None = None
@@ -153,10 +155,13 @@ class Agent:
         if self.link.peer_list:
             self.link.send_bytes(frame)
 
-    def receive(self) -> list:
+    def receive(self, held: list | None = None) -> list:
         """Every message from our airframe waiting on the socket (module docstring). In
         lockstep the read stops at the first ODOMETRY: the step's telemetry is in, and
-        anything behind it waits for the next poll (saves a read that finds nothing)."""
+        anything behind it waits for the next poll (saves a read that finds nothing).
+        With ``held`` (the lockstep's batch, :meth:`hold`), a datagram of one ODOMETRY is
+        checked as on the fast path and, when it is a new step, its fields are left to the
+        batch instead of decoded here."""
         out = []
         link = self.link
         stats = self.stats
@@ -175,13 +180,28 @@ class Agent:
                 continue
             # the per-step message without pymavlink or the frame scan (signed: verified
             # first, as the link's checked frames are)
+            if held is not None:
+                got = lone_odometry_head(data, not fast)
+                if got is not None:
+                    if fast or link.verified(data):
+                        if data[5] != target:  # the frame's system id
+                            stats.mavlink_ignored += 1
+                        else:
+                            self._took(addr, pinned, moved)
+                            stats.odometry_rx += 1
+                            self.hold(got, held)
+                            return out
+                    if moved:
+                        stats.wrong_address += 1
+                    continue
             odo = fast_odometry(data, not fast)
             if odo is not None:
                 if fast or link.verified(data):
                     if odo.sysid != target:
                         stats.mavlink_ignored += 1
                     else:
-                        moved = self._took(odo, addr, pinned, moved, out)
+                        moved = self._took(addr, pinned, moved)
+                        out.append(odo)
                         if self.lockstep:
                             return out
             else:
@@ -191,12 +211,13 @@ class Agent:
                         continue
                     m = odometry_of_frame(frame) or link.decode(frame)  # several frames
                     if m is not None:
-                        moved = self._took(m, addr, pinned, moved, out)
+                        moved = self._took(addr, pinned, moved)
+                        out.append(m)
                         pinned = addr
             if moved:
                 stats.wrong_address += 1  # nothing authenticated came from there
 
-    def _took(self, m, addr, pinned, moved: bool, out: list) -> bool:
+    def _took(self, addr, pinned, moved: bool) -> bool:
         """A checked (with signing: authenticated) message of our airframe from ``addr``:
         pins the link to it, or re-points it (counted) when it ``moved``; False (moved no
         longer)."""
@@ -205,8 +226,17 @@ class Agent:
                 self.stats.repointed += 1
             self.link.set_default_peer(addr)
         self.stats.mavlink_rx += 1
-        out.append(m)
         return False
+
+    def hold(self, got: tuple[int, bytes], held: list) -> None:
+        """ODOMETRY ``got`` = ``(time_usec, head)`` (``protocol.framing.lone_odometry_head``)
+        of a checked datagram: a new step's goes into ``held`` as ``(agent, time_usec, head,
+        perf_counter)`` for the lockstep's batch (``Lockstep.take_held``: the fields'
+        check and conversion, then :meth:`take_state`); the rest as :meth:`admits` says."""
+        t_us, head = got
+        if self.admits(t_us):
+            self.held_usec = t_us
+            held.append((self, t_us, head, time.perf_counter()))
 
     def refused(self) -> int:
         """Datagram parts the link refused (junk, signing, decode, socket errors)."""
@@ -266,39 +296,58 @@ class Agent:
     def take_odometry(self, m) -> bool:
         """Take the ODOMETRY of a new step (True); a repeat of the commanded step is
         answered with the command again."""
-        # The attitude link computes step 0's setpoint before arming (it is streamed first).
-        if self.done or self.control is None or not (self.armed or self.link_kind == "attitude"):
-            return False
-        if m.time_usec == self.time_usec:
-            if (self.last_command is not None and self.round == ROUND_COMMANDED
-                    and self.phase != PHASE_SWITCH):
-                # The airframe re-sent: our answer was lost. A fresh frame (new sequence
-                # number and, with signing, timestamp: a byte copy would be a replay).
-                self.send_bytes(self.resend_frame())
-                self.stats.command_resends += 1
-            return False
-        if m.time_usec < self.time_usec:
-            return False
-        if self.lockstep and not self._in_step(m.time_usec):
-            self.stats.odometry_out_of_step += 1
+        if not self.admits(m.time_usec):
             return False
         total = (m.x + m.y + m.z + m.q[0] + m.q[1] + m.q[2] + m.q[3] + m.vx + m.vy + m.vz
                  + m.rollspeed + m.pitchspeed + m.yawspeed)
-        if total - total != 0.0:  # a NaN or an infinity among them (e.g. an estimator that
-            # is not ready, MAVLink's "unknown"): no state of this step, and never a sample
-            self.stats.odometry_nonfinite += 1
-            if self.stats.odometry_nonfinite == 1:
-                log.warning("aircraft %d: ODOMETRY with non-finite fields dropped (t=%d us)",
-                            self.aircraft_id, m.time_usec)
+        if total - total != 0.0:  # a NaN or an infinity among them
+            self.drop_nonfinite(m.time_usec)
             return False
-        self.t_rx = time.perf_counter()
-        self.time_usec = m.time_usec
-        self.time_s = m.time_usec * 1e-6
-        self.step = int(round(self.time_s * self.ctrl_rate))
-        self.state = frames.state_from_odometry((m.x, m.y, m.z), m.q, (m.vx, m.vy, m.vz),
-                                                (m.rollspeed, m.pitchspeed, m.yawspeed))
-        self.acc = self.jerk = None
+        self.take_state(m.time_usec, time.perf_counter(), frames.state_from_odometry(
+            (m.x, m.y, m.z), m.q, (m.vx, m.vy, m.vz), (m.rollspeed, m.pitchspeed, m.yawspeed)))
         return True
+
+    def admits(self, time_usec: int) -> bool:
+        """Whether ODOMETRY stamped ``time_usec`` is a new step to take (its fields not yet
+        looked at): not after the last step or before the controller exists, not the
+        step held for a batch (:meth:`hold`), not older, in lockstep only the step waited
+        for (else counted); a repeat of the commanded step is answered with the command
+        again (the airframe re-sent it: our answer was lost)."""
+        # The attitude link computes step 0's setpoint before arming (it is streamed first).
+        if self.done or self.control is None or not (self.armed or self.link_kind == "attitude"):
+            return False
+        if time_usec == self.time_usec:
+            if (self.last_command is not None and self.round == ROUND_COMMANDED
+                    and self.phase != PHASE_SWITCH):
+                # A fresh frame (new sequence number and, with signing, timestamp: a byte
+                # copy would be a replay).
+                self.send_bytes(self.resend_frame())
+                self.stats.command_resends += 1
+            return False
+        if time_usec < self.time_usec or time_usec == self.held_usec:
+            return False
+        if self.lockstep and not self._in_step(time_usec):
+            self.stats.odometry_out_of_step += 1
+            return False
+        return True
+
+    def drop_nonfinite(self, time_usec: int) -> None:
+        """ODOMETRY with a NaN or an infinity among its fields (e.g. an estimator that is
+        not ready, MAVLink's "unknown"): no state of this step, and never a sample."""
+        self.stats.odometry_nonfinite += 1
+        if self.stats.odometry_nonfinite == 1:
+            log.warning("aircraft %d: ODOMETRY with non-finite fields dropped (t=%d us)",
+                        self.aircraft_id, time_usec)
+
+    def take_state(self, time_usec: int, t_rx: float, state: np.ndarray) -> None:
+        """The new step: its time, when its telemetry came (perf_counter) and the paper
+        state (13,) of its ODOMETRY."""
+        self.t_rx = t_rx
+        self.time_usec = time_usec
+        self.time_s = time_usec * 1e-6
+        self.step = int(round(self.time_s * self.ctrl_rate))
+        self.state = state
+        self.acc = self.jerk = None
 
     def _in_step(self, time_usec: int) -> bool:
         """Lockstep: ``time_usec`` is the step the agent waits for (the next one; the

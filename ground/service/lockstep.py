@@ -49,10 +49,15 @@ from ground.service.profile import StepProfile
 from ground.service.records import Records
 from ground.service.references import LocalReferences
 from ground.sim.fixed_step import attitude_lead
+from protocol.frames import states_from_odometry_rows
+from protocol.framing import ODOMETRY_HEAD_DTYPE
 from protocol.params import AUTOPILOT_PARAMS
 from protocol.zenoh_schema import (
+    PAYLOAD_ACC,
     PAYLOAD_FLOATS,
+    PAYLOAD_JERK,
     PAYLOAD_POS,
+    PAYLOAD_QUAT,
     PAYLOAD_VEL,
     decode_fields,
     payload_floats,
@@ -81,6 +86,8 @@ log = logging.getLogger("quadswarm.ground")
 STEP_WINDOW = 8
 #: samples published together from which one numpy pass beats a ``struct`` call each
 BATCH_MIN = 8
+#: the longest the first held telemetry of a step waits for the other agents' (s)
+HOLD_S = 0.002
 #: the default wall-clock time a lockstep step may wait without progress, s
 STEP_TIMEOUT_S = 10.0
 #: conflicting samples kept for the summary (the first ones; all are counted)
@@ -200,6 +207,10 @@ class Lockstep:
         self.round = 0
         self.step = -1
         self.n_telemetry = 0  # telemetry arrivals since the last step began (a cheap gate)
+        # the next step's telemetry checked and waiting for the others' (Agent.hold):
+        # (agent, time_usec, ODOMETRY head, perf_counter)
+        self.held: list[tuple[Agent, int, bytes, float]] = []
+        self.hold_s = HOLD_S
         self.deferred: tuple | None = None  # the last commanded step's bookkeeping
         self.n_commanded = 0  # command rounds sent (the agents' ``done`` changes with one)
         self.f_max = np.zeros(0)
@@ -229,6 +240,43 @@ class Lockstep:
         self.spin_until = agent.t_rx + self.spin_s
         self._publish_one(agent, 1)
 
+    def take_held(self, now: float) -> None:
+        """The held telemetry (:attr:`held`) taken as :meth:`on_telemetry` takes one, in one
+        pass, once every agent here has its step's (or the first has waited
+        :attr:`hold_s`, :data:`HOLD_S` by default): the fields checked (a NaN or an
+        infinity: dropped, counted) and converted in one compiled call
+        (``protocol.frames.states_from_odometry_rows``, the bits of
+        ``state_from_odometry``), the order-1 samples published and taken together.
+        A process's agents cannot begin a round before all of them have their telemetry,
+        and nobody else can either, so holding the first ones back loses no time;
+        ``now``: perf_counter."""
+        held = self.held
+        if not held:
+            return
+        self.spin_until = held[-1][3] + self.spin_s
+        if len(held) + self.n_telemetry < len(self.agents) and now - held[0][3] < self.hold_s:
+            return
+        self.held = []
+        heads = np.frombuffer(b"".join([h[2] for h in held]), dtype=ODOMETRY_HEAD_DTYPE)
+        F = heads["f"].astype(np.float64)
+        X = np.empty((len(held), 13))
+        states_from_odometry_rows(F, X)
+        finite = np.isfinite(F).all(axis=1).tolist()
+        taken = []
+        for (a, t_us, _, t_rx), ok, x in zip(held, finite, X, strict=True):
+            a.held_usec = -1
+            if not ok:
+                a.drop_nonfinite(t_us)
+                continue
+            a.take_state(t_us, t_rx, x)
+            a.round = 1
+            taken.append(a)
+        if not taken:
+            return
+        self.n_telemetry += len(taken)
+        self._publish(taken, 1, X if len(taken) == len(held) else
+                      X[[i for i, ok in enumerate(finite) if ok]])
+
     def _publish_round(self, order: int) -> None:
         """Round ``order``'s samples of the agents that publish derivatives this step."""
         agents = [a for a, p in zip(self.agents, self.publish, strict=True) if p]
@@ -248,18 +296,48 @@ class Lockstep:
         (``state_records``) and their rows taken from the same records; our own payloads
         are never decoded again."""
         if len(agents) < BATCH_MIN:
-            for a in agents:
-                self._publish_one(a, order)
-            return
-        rec = state_records([a.aircraft_id for a in agents], [a.step for a in agents],
-                            [a.time_s for a in agents], order, [a.flags for a in agents],
-                            X, acc, jerk)
-        payloads = split_records(rec)
+            payloads = [a.sample(order) for a in agents]
+            rows = np.zeros((len(agents), PAYLOAD_FLOATS))  # the payloads' floats
+            rows[:, PAYLOAD_POS.start:PAYLOAD_VEL.stop] = X[:, 0:6]
+            if order >= 2:
+                rows[:, PAYLOAD_ACC] = acc
+            if order >= 3:
+                rows[:, PAYLOAD_JERK] = jerk
+            rows[:, PAYLOAD_QUAT.start:] = X[:, 6:13]
+        else:
+            rec = state_records([a.aircraft_id for a in agents], [a.step for a in agents],
+                                [a.time_s for a in agents], order, [a.flags for a in agents],
+                                X, acc, jerk)
+            payloads = split_records(rec)
+            rows = rec["data"]
+            rows[:, 3 * order + 3:12] = 0.0  # derivatives not sent: never read (Remark 4.2)
         publish = self.bus.publish
         for a, payload in zip(agents, payloads, strict=True):
             publish(payload, a.aircraft_id, echo=False)
-        rows = rec["data"]
-        rows[:, 3 * order + 3:12] = 0.0  # derivatives not sent: never read (Remark 4.2)
+        self._take_own_rows(agents, order, payloads, rows)
+
+    def _take_own_rows(self, agents: list[Agent], order: int, payloads: list[bytes],
+                       rows: np.ndarray) -> None:
+        """:meth:`_take_own` of many samples of one step at once (one table write) when
+        each is the next of its row, as a round's are; else one by one."""
+        seq = agents[0].step
+        n = self.n
+        ks = [a.aircraft_id - 1 for a in agents]
+        if (self.step <= seq <= self.step + STEP_WINDOW and all(a.step == seq for a in agents)
+                and all(0 <= k < n for k in ks)):
+            tab = self.tables.get(seq)
+            if tab is None:
+                tab = self.tables[seq] = (np.zeros((n, PAYLOAD_FLOATS)), [0] * n, [None] * n)
+            T, have, taken = tab
+            before = order - 1
+            if all(have[k] == before for k in ks) and len(set(ks)) == len(ks):
+                T[ks] = rows
+                heard = self.members.heard
+                for k, payload in zip(ks, payloads, strict=True):
+                    have[k] = order
+                    taken[k] = payload
+                    heard(k + 1)
+                return
         for a, payload, row in zip(agents, payloads, rows, strict=True):
             self._take_own(a, order, payload, row)
 

@@ -337,6 +337,8 @@ class GroundService:
         if now - self._last_hb >= HEARTBEAT_S:
             self.send_heartbeats()
         t_agents = 0.0
+        # lockstep with our airframes: the step's telemetry is taken in one batch
+        held = lock.held if lock is not None and self.ap is None else None
         for fd in ready:
             if fd == self._bus_fd:
                 self.bus.clear_wake()
@@ -344,7 +346,7 @@ class GroundService:
             else:
                 t0 = time.perf_counter()
                 agent = self.by_fd[fd]
-                msgs = agent.receive()
+                msgs = agent.receive(held)
                 if self.realtime:
                     # Only the newest telemetry is worth a command; older queued steps are
                     # superseded (counted as skipped).
@@ -352,6 +354,10 @@ class GroundService:
                 for m in msgs:
                     self._on_mavlink(agent, m)
                 t_agents += time.perf_counter() - t0
+        if held:
+            t0 = time.perf_counter()
+            lock.take_held(t0)
+            t_agents += time.perf_counter() - t0
         self.profile.s["telemetry"] += t_agents
         _arrived, departed = self.bus.membership_changes()
         if not departed:
@@ -440,7 +446,8 @@ class GroundService:
                 self.poll(0.0)  # spinning for the step's telemetry (spin_us)
                 _yield()
             else:
-                self.poll(0.0002 if lock.round else 0.05)
+                # (held telemetry: back soon to take it, HOLD_S)
+                self.poll(0.0002 if lock.round or lock.held else 0.05)
             self._advance()
             if self._status():
                 lock.check_stall(self._last_status)

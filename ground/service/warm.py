@@ -20,6 +20,7 @@ from ground.sim.log_kernel import log_row_into, row_size
 from ground.sim.metrics import RunStats
 from ground.sim.model import Diagnostics, SwarmModel
 from ground.sim.reference_kernel import compile_reference, reference_at_times
+from protocol.frames import states_from_odometry_rows
 from protocol.zenoh_schema import PAYLOAD_FLOATS
 from sitl.model.state import POS, QUAT, RATE, VEL
 
@@ -94,6 +95,9 @@ def warm_lockstep_kernels(scenario, controller: str, references: LocalReferences
     from ground.service.lockstep import pair_active, pair_rows  # the round-1 pair test
 
     pair_active(T, *pair_rows(np.array([0]), 2), use, bc.params.K, eta[0, 1], bc.b)
+    F = np.zeros((1, 13))
+    F[0, 3] = 1.0
+    states_from_odometry_rows(F, np.empty((1, 13)))  # the held telemetry's conversion
 
 
 def kernel_signatures() -> dict[str, int]:
