@@ -33,7 +33,8 @@ __all__ = [
     "enu_to_ned", "ned_to_enu", "flu_to_frd", "frd_to_flu", "quat_paper_to_ned",
     "quat_ned_to_paper", "euler_paper_to_ned", "euler_ned_to_paper", "quat_to_matrix",
     "euler_from_quat_ned", "state_to_mavlink", "state_from_odometry",
-    "state_from_local_position", "states_from_odometry_rows", "wrap_pi",
+    "state_from_local_position", "states_from_odometry_rows", "odometry_fields_rows",
+    "wrap_pi",
 ]
 
 
@@ -131,6 +132,36 @@ def state_to_mavlink(x) -> tuple:
         (bu, -bv, -bw),
         (p, -q, -r),
     )
+
+
+@njit(cache=True)
+def odometry_fields_rows(X: np.ndarray, out: np.ndarray) -> None:
+    """ODOMETRY's fields of many paper states in one compiled pass, the bits of
+    :func:`state_to_mavlink` (the same operations in the same order): ``X`` (n, 13) paper
+    states, ``out`` (n, 13) gets each one's x, y, z, q[4], vx, vy, vz, rollspeed,
+    pitchspeed, yawspeed in wire order (position NED, attitude FRD -> NED, body FRD)."""
+    for i in range(X.shape[0]):
+        x = X[i]
+        px, py, pz, vx, vy, vz = x[0], x[1], x[2], x[3], x[4], x[5]
+        w, qx, qy, qz = x[6], x[7], x[8], x[9]
+        n = 1.0 / math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
+        w, qx, qy, qz = w * n, qx * n, qy * n, qz * n
+        r00 = w * w + qx * qx - qy * qy - qz * qz
+        r01 = 2.0 * (qx * qy - w * qz)
+        r02 = 2.0 * (qx * qz + w * qy)
+        r10 = 2.0 * (qx * qy + w * qz)
+        r11 = w * w - qx * qx + qy * qy - qz * qz
+        r12 = 2.0 * (qy * qz - w * qx)
+        r20 = 2.0 * (qx * qz - w * qy)
+        r21 = 2.0 * (qy * qz + w * qx)
+        r22 = w * w - qx * qx - qy * qy + qz * qz
+        o = out[i]
+        o[0], o[1], o[2] = py, px, -pz
+        o[3], o[4], o[5], o[6] = S * (w + qz), S * (qx + qy), S * (qx - qy), S * (w - qz)
+        o[7] = r00 * vx + r10 * vy + r20 * vz
+        o[8] = -(r01 * vx + r11 * vy + r21 * vz)
+        o[9] = -(r02 * vx + r12 * vy + r22 * vz)
+        o[10], o[11], o[12] = x[10], -x[11], -x[12]
 
 
 def state_from_odometry(pos_ned, q_ned_frd, vel_frd, rates_frd) -> np.ndarray:

@@ -140,6 +140,33 @@ def odometry_payload(t_us: int, conv: tuple) -> bytes:
                           vb[0], vb[1], vb[2], w[0], w[1], w[2]) + _ODO_TAIL
 
 
+#: the first fields of ODOMETRY's payload as numpy reads them: ``time_usec``, then the 13
+#: floats :func:`protocol.frames.states_from_odometry_rows` takes and
+#: :func:`protocol.frames.odometry_fields_rows` gives (the batched paths)
+ODOMETRY_HEAD_DTYPE = np.dtype([("time_usec", "<u8"), ("f", "<f4", (13,))])
+ODOMETRY_HEAD_SIZE = ODOMETRY_HEAD_DTYPE.itemsize
+
+
+def odometry_payloads(t_us, F: np.ndarray) -> list[bytes | None]:
+    """The ODOMETRY payloads of many states at once (:func:`odometry_payload`'s bytes):
+    ``t_us`` each one's time (or one for all), ``F`` (n, 13) their fields in wire order
+    (:func:`protocol.frames.odometry_fields_rows`). None for a state a float32 field cannot
+    hold (its :func:`odometry_payload` raises; the caller takes that path)."""
+    heads = np.empty(F.shape[0], dtype=ODOMETRY_HEAD_DTYPE)
+    heads["time_usec"] = t_us
+    f32 = heads["f"]
+    with np.errstate(over="ignore"):
+        f32[...] = F
+    buf = heads.tobytes()
+    size = ODOMETRY_HEAD_SIZE
+    out: list[bytes | None] = [buf[i:i + size] + _ODO_TAIL for i in range(0, len(buf), size)]
+    bad = np.isinf(f32) & ~np.isinf(F)  # too large for a float32: struct refuses it
+    if bad.any():
+        for i in np.flatnonzero(bad.any(axis=1)).tolist():
+            out[i] = None
+    return out
+
+
 _HDR_V2 = struct.Struct("<BBBBBBBHB")  # magic .. component id, message id (24 bits)
 _TAIL = struct.Struct("<H")  # checksum
 _TAIL_SIGNED = struct.Struct("<HBIH")  # checksum, link id, 48-bit timestamp
@@ -199,10 +226,6 @@ def fast_odometry(data: bytes, signed: bool = False) -> Odometry | None:
     return None if plen is None else _odometry(data, plen)
 
 
-#: the first fields of ODOMETRY's payload as numpy reads them: ``time_usec``, then the 13
-#: floats :func:`protocol.frames.states_from_odometry_rows` takes (the ground's batch)
-ODOMETRY_HEAD_DTYPE = np.dtype([("time_usec", "<u8"), ("f", "<f4", (13,))])
-ODOMETRY_HEAD_SIZE = ODOMETRY_HEAD_DTYPE.itemsize
 _Q = struct.Struct("<Q")
 
 
@@ -288,6 +311,6 @@ HIL_ACTUATOR_CONTROLS = (_HIL_ID, _HIL_EXTRA)
 
 __all__ = ["Frame", "Junk", "JUNK_KINDS", "Odometry", "scan_frames", "frame_v2",
            "odometry_payload", "fast_odometry", "odometry_of_frame", "lone_odometry_head",
-           "ODOMETRY_HEAD_DTYPE", "ODOMETRY_HEAD_SIZE",
+           "ODOMETRY_HEAD_DTYPE", "ODOMETRY_HEAD_SIZE", "odometry_payloads",
            "fast_hil_actuator_controls",
            "hil_actuator_controls_payload", "HIL_ACTUATOR_CONTROLS"]

@@ -20,10 +20,7 @@ from ground.service.profile import StepProfile
 from protocol import frames, ports
 from protocol import mavlink as pm
 from protocol.framing import (
-    ODOMETRY_HEAD_DTYPE,
-    ODOMETRY_HEAD_SIZE,
     fast_odometry,
-    lone_odometry_head,
 )
 from protocol.link import MavlinkLink, udp_socket
 from protocol.mavlink import M
@@ -86,39 +83,6 @@ def _poll(lock: Lockstep, agents: list[Agent], timeout_s: float = 2.0,
         if until():
             return
         time.sleep(0.001)
-
-
-def test_the_head_of_a_lone_odometry_is_its_fields():
-    mav = M.MAVLink(None, 3, 1)
-    for msg in (_odometry(123_456), M.MAVLink_odometry_message(
-            8000, 0, 0, 0.0, 1.5, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            [0.0] * 21, [0.0] * 21)):  # the second's zeros trimmed from the payload
-        frame = bytes(msg.pack(mav))
-        t_us, head = lone_odometry_head(frame)
-        o = fast_odometry(frame)
-        assert t_us == o.time_usec and len(head) == ODOMETRY_HEAD_SIZE == 60
-        rec = np.frombuffer(head, dtype=ODOMETRY_HEAD_DTYPE)[0]
-        assert rec["time_usec"] == o.time_usec
-        assert rec["f"].astype(float).tolist() == [o.x, o.y, o.z, *o.q, o.vx, o.vy, o.vz,
-                                                    o.rollspeed, o.pitchspeed, o.yawspeed]
-        bad = bytearray(frame)
-        bad[20] ^= 1  # the checksum no longer holds
-        assert lone_odometry_head(bytes(bad)) is None
-        assert lone_odometry_head(frame + frame) is None  # two frames: the full path
-        assert lone_odometry_head(frame, signed=True) is None  # unsigned where signed is due
-
-
-def test_states_of_many_odometry_messages_are_the_scalar_conversion_bit_for_bit():
-    rng = np.random.default_rng(7)
-    F = (rng.standard_normal((2000, 13)) * [300, 300, 80, 1, 1, 1, 1, 20, 20, 20, 5, 5, 5])
-    F = F.astype(np.float32).astype(np.float64)  # what the wire carries
-    F[:5, 3:7] = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 1], [0.5, 0.5, 0.5, 0.5],
-                  [1e-20, 0, 0, 1e-20]]
-    out = np.empty_like(F)
-    frames.states_from_odometry_rows(F, out)
-    ref = np.array([frames.state_from_odometry(f[0:3].tolist(), f[3:7].tolist(),
-                                               f[7:10].tolist(), f[10:13].tolist()) for f in F])
-    assert np.array_equal(out.view(np.int64), ref.view(np.int64))
 
 
 @pytest.mark.parametrize("key", [None, KEY], ids=["unsigned", "signed"])

@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.frames import odometry_fields_rows
+from protocol.framing import odometry_payloads
 from protocol.link import MavlinkLink
 from protocol.ports import MAX_INSTANCE
 from sitl.vehicle.config import AirframeConfig
@@ -166,6 +168,11 @@ class Host:
             self.close()
             raise
         compile_rows()
+        X = np.zeros((1, 13))
+        X[0, 6] = 1.0
+        F = np.empty((1, 13))
+        odometry_fields_rows(X, F)
+        odometry_payloads([0], F)  # loaded before the first step
         for i, v in enumerate(self.vehicles):
             if v.lockstep:
                 v.defer_step = self._defer
@@ -248,10 +255,22 @@ class Host:
             outcome.update(zip(rows, ev.tolist(), strict=True))
             self.calls += 1
             self.stepped += len(rows)
+        # Each vehicle's outcome first, then the next step's ODOMETRY payloads of all in one
+        # pass (odometry_fields_rows: state_to_mavlink's bits), then each one's telemetry.
+        stepping = []
         for i in pending:
-            v = self.vehicles[i]
-            self._end_step(i, (lambda v=v, o=outcome[i]: v.on_physics(o)) if i in outcome
-                           else None)
+            if i in outcome and not self._guarded(i, self.vehicles[i].on_physics, outcome[i]):
+                continue  # an error in its outcome: the clock stays, as on its own
+            stepping.append(i)
+        if not stepping:
+            return
+        idx = np.array(stepping, dtype=np.int64)
+        F = np.empty((len(stepping), 13))
+        odometry_fields_rows(r.X[idx], F)
+        payloads = odometry_payloads(
+            [(self.vehicles[i].k + 1) * self.vehicles[i].period_us for i in stepping], F)
+        for i, odo in zip(stepping, payloads, strict=True):
+            self._end_step(i, None, odo)
 
     def step_one(self, i: int) -> None:
         """Step pending vehicle ``i`` alone (its own ``advance``: the same bits), leaving the
@@ -267,21 +286,36 @@ class Host:
         self.singles += 1
         self._end_step(i, lambda: v.physics(v.nsub))
 
-    def _end_step(self, i: int, physics) -> None:
+    def _end_step(self, i: int, physics, odometry: bytes | None = None) -> None:
         """Vehicle ``i``'s step after its physics (``physics()`` first when given): the
-        clock, the next telemetry, the step counts; an error there is logged and counted
-        as a datagram's error on its own would be, never the end of the host."""
+        clock, the next telemetry (``odometry``: its payload, made in the batch), the step
+        counts; an error there is logged and counted as a datagram's error on its own
+        would be, never the end of the host."""
         v = self.vehicles[i]
         try:
             if physics is not None:
                 physics()
-            v.end_step()
+            v.end_step(odometry)
             self._recount(i, v.t_us)
         except Shutdown:
             raise
         except Exception:  # noqa: BLE001 - one vehicle's error must not stop the others
             log.exception("error ending the step of sysid %s", v.sysid)
             v.counters["QS_RX_BAD"] += 1
+
+    def _guarded(self, i: int, f, *args) -> bool:
+        """``f(*args)`` for vehicle ``i``; an error is logged and counted as in
+        :meth:`_end_step` (False)."""
+        try:
+            f(*args)
+            return True
+        except Shutdown:
+            raise
+        except Exception:  # noqa: BLE001 - one vehicle's error must not stop the others
+            v = self.vehicles[i]
+            log.exception("error ending the step of sysid %s", v.sysid)
+            v.counters["QS_RX_BAD"] += 1
+            return False
 
     def _recount(self, i: int, t: int) -> None:
         old = self.at_t[i]

@@ -103,7 +103,8 @@ class Streams:
         self.rng = np.random.default_rng(cfg.seed)
         self.links: list[tuple[MavlinkLink, StreamSchedule]] = []
         self.schedule: dict[MavlinkLink, StreamSchedule] = {}
-        self.conv = self.tel.convert(x0.tolist())  # the current state in MAVLink's frames
+        self._x = x0.tolist()  # the state of the last update, converted when a message needs it
+        self._conv: tuple | None = None
         self.status_sent = None  # the status the wall streams last reported (status_key)
         self.status_check_due = 0  # wall us
 
@@ -117,8 +118,18 @@ class Streams:
             s.set_period(period_us)
 
     def update(self, v: Airframe) -> None:
-        """Convert the vehicle's current state (once per step, shared by all messages)."""
-        self.conv = self.tel.convert(v.body.X[0].tolist())
+        """Take the vehicle's current state (once per step, shared by all messages)."""
+        self._x = v.body.X[0].tolist()
+        self._conv = None
+
+    @property
+    def conv(self) -> tuple:
+        """The state of the last :meth:`update` in MAVLink's frames (converted once, when a
+        message is first built from it: a step whose ODOMETRY came converted in a host's
+        batch needs no conversion here)."""
+        if self._conv is None:
+            self._conv = self.tel.convert(self._x)
+        return self._conv
 
     def build(self, v: Airframe, msgid: int):
         """The message ``msgid`` of the current state (None if not buildable)."""
@@ -167,12 +178,13 @@ class Streams:
             link.tx_failed(exc)
             return None
 
-    def emit_step(self, v: Airframe) -> None:
-        """Telemetry of the current step: every step stream due at ``t_us``."""
+    def emit_step(self, v: Airframe, odometry: bytes | None = None) -> None:
+        """Telemetry of the current step: every step stream due at ``t_us`` (``odometry``:
+        its ODOMETRY payload, made with the others of a host, ``Host.flush``)."""
         self.update(v)
         t = v.t_us
         built = {}
-        odo = None
+        odo = odometry
         for link, s in self.links:
             interval, due = s.interval, s.due
             for sid in STEP_STREAMS:

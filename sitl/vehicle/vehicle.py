@@ -285,11 +285,12 @@ class Airframe:
         self.physics(self.nsub)
         self.end_step()
 
-    def end_step(self) -> None:
-        """Lockstep, after the step's physics: the clock advances, the next step's telemetry."""
+    def end_step(self, odometry: bytes | None = None) -> None:
+        """Lockstep, after the step's physics: the clock advances, the next step's telemetry
+        (``odometry``: its ODOMETRY payload when a host made it, ``Streams.emit_step``)."""
         self.k += 1
         self.t_us = self.k * self.period_us
-        self.streams.emit_step(self)
+        self.streams.emit_step(self, odometry)
         self.last_emit_wall = self.step_sent_wall = time.monotonic()
 
     def step_realtime(self, now: float) -> None:
