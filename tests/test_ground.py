@@ -154,6 +154,7 @@ def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path, spin):
     s = json.loads((out / "summary.json").read_text())
     assert s["mode"] == "distributed-lockstep" and s["completed"] is True
     assert s["kernels_compiled_in_flight"] == []  # none loaded inside the timed loop
+    assert s["telemetry_batches"] == 0  # six agents take each telemetry as it comes
     want_spin = DEFAULT_SPIN_US if spin is None else 0.0
     assert s["spin_us"] == want_spin
     assert json.loads((out / "run.json").read_text())["spin_us"] == want_spin
@@ -188,6 +189,33 @@ def test_quadswarm_run_lockstep_matches_the_in_process_run(tmp_path, spin):
     run = json.loads((out / "run.json").read_text())
     assert run["completed"] and set(run["exit_codes"].values()) == {0}
     assert not _ours_running(str(base))
+
+
+def test_a_ground_of_twelve_takes_each_steps_telemetry_in_one_pass(tmp_path):
+    """Sphere-12 in one ground and one airframe host: the agents hold each step's telemetry
+    and take it together (Lockstep.take_held, 8 agents or more), the airframe host makes
+    its vehicles' ODOMETRY payloads together; the run still equals the in-process
+    fixed-step run up to the float32 wire, nothing is dropped on the way."""
+    out = tmp_path / "run"
+    base = free_base_port(12)
+    proc = subprocess.run([PY, "-m", "ground.cli", "run", "--scenario", "sphere-12", "--out",
+                           str(out), "--duration", "3", "--base-port", str(base), "--quiet",
+                           "--timeout", "400", "--airframes-per-process", "12"],
+                          capture_output=True, text=True, timeout=500)
+    assert proc.returncode == 0, proc.stderr + proc.stdout
+    s = json.loads((out / "summary.json").read_text())
+    assert s["completed"] is True and s["kernels_compiled_in_flight"] == []
+    assert 751 <= s["telemetry_batches"] <= 760  # a pass a step (and the start-up's)
+    d = read_log(out / "log.csv")
+    r = run_fixed_step(load_scenario("sphere-12"), duration_s=float(d.t[-1]), progress=False)
+    ref = Log(r.columns, r.rows, d.n_aircraft)
+    assert len(ref.t) == len(d.t) == 151 and np.allclose(ref.t, d.t)  # logged at 50 Hz
+    assert float(np.max(np.linalg.norm(ref.positions() - d.positions(), axis=-1))) <= 0.01
+    for st in s["link_statistics"].values():
+        assert st["odometry_received"] >= 750 and st["commands_sent"] >= 750
+        assert st["odometry_out_of_step"] == 0 and st["odometry_nonfinite"] == 0
+        assert st["wrong_address_dropped"] == 0 and st["mavlink_bad_dropped"] == 0
+    assert s["zenoh_samples_received"] >= 12 * 750
 
 
 @pytest.mark.parametrize("value", ["-1", "nan", "inf"])

@@ -211,6 +211,10 @@ class Lockstep:
         # (agent, time_usec, ODOMETRY head, perf_counter)
         self.held: list[tuple[Agent, int, bytes, float]] = []
         self.hold_s = HOLD_S
+        # Fewer agents take each telemetry as it comes, overlapping their airframes' sends
+        # (held, the paper's six lost 40-80 us a step waiting for the last one)
+        self.hold_telemetry = len(agents) >= BATCH_MIN
+        self.held_batches = 0  # the passes of take_held
         self.deferred: tuple | None = None  # the last commanded step's bookkeeping
         self.n_commanded = 0  # command rounds sent (the agents' ``done`` changes with one)
         self.f_max = np.zeros(0)
@@ -257,6 +261,7 @@ class Lockstep:
         if len(held) + self.n_telemetry < len(self.agents) and now - held[0][3] < self.hold_s:
             return
         self.held = []
+        self.held_batches += 1
         heads = np.frombuffer(b"".join([h[2] for h in held]), dtype=ODOMETRY_HEAD_DTYPE)
         F = heads["f"].astype(np.float64)
         X = np.empty((len(held), 13))

@@ -338,7 +338,8 @@ class GroundService:
             self.send_heartbeats()
         t_agents = 0.0
         # lockstep with our airframes: the step's telemetry is taken in one batch
-        held = lock.held if lock is not None and self.ap is None else None
+        held = (lock.held if lock is not None and lock.hold_telemetry and self.ap is None
+                else None)
         for fd in ready:
             if fd == self._bus_fd:
                 self.bus.clear_wake()
@@ -522,6 +523,8 @@ class GroundService:
                    "stalled": self.stalled,
                    "loop_holdups": self.holdups,
                    "kernels_compiled_in_flight": self.compiled_in_flight,
+                   # steps whose telemetry was taken in one pass (Lockstep.take_held)
+                   "telemetry_batches": self.lockstep.held_batches if self.lockstep else 0,
                    "gc": {"collections": self._gc.collections,
                           "total_s": round(self._gc.total_s, 4),
                           "longest_s": round(self._gc.longest_s, 4)},
