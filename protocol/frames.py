@@ -34,7 +34,7 @@ __all__ = [
     "quat_ned_to_paper", "euler_paper_to_ned", "euler_ned_to_paper", "quat_to_matrix",
     "euler_from_quat_ned", "state_to_mavlink", "state_from_odometry",
     "state_from_local_position", "states_from_odometry_rows", "odometry_fields_rows",
-    "wrap_pi",
+    "odometry_fields", "paper_state", "wrap_pi",
 ]
 
 
@@ -103,13 +103,14 @@ def euler_ned_to_paper(roll: float, pitch: float, yaw: float) -> tuple[float, fl
     return roll, -pitch, wrap_pi(0.5 * math.pi - yaw)
 
 
-def state_to_mavlink(x) -> tuple:
-    """One paper 13-state (a sequence of floats) -> the MAVLink quantities, scalar code.
-
-    Returns ``(pos_ned, q_ned_frd, vel_ned, vel_frd, rates_frd)``, each a tuple of floats.
-    The quaternion is normalised; the body velocity is ``R^T v``.
-    """
-    px, py, pz, vx, vy, vz, w, qx, qy, qz, p, q, r = x
+@njit(cache=True)
+def odometry_fields(px: float, py: float, pz: float, vx: float, vy: float, vz: float,
+                    w: float, qx: float, qy: float, qz: float, p: float, q: float,
+                    r: float) -> tuple:
+    """ODOMETRY's 13 fields in wire order (position NED; attitude FRD -> NED, normalised;
+    body velocity FRD = R^T v; body rates FRD) of one paper 13-state. One source for the
+    scalar path (:func:`state_to_mavlink` runs it as Python) and the compiled one
+    (:func:`odometry_fields_rows`): the same operations, the same bits."""
     n = 1.0 / math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
     w, qx, qy, qz = w * n, qx * n, qy * n, qz * n
     # body FLU velocity = R1(q)^T v_enu
@@ -125,91 +126,83 @@ def state_to_mavlink(x) -> tuple:
     bu = r00 * vx + r10 * vy + r20 * vz
     bv = r01 * vx + r11 * vy + r21 * vz
     bw = r02 * vx + r12 * vy + r22 * vz
-    return (
-        (py, px, -pz),
-        (S * (w + qz), S * (qx + qy), S * (qx - qy), S * (w - qz)),
-        (vy, vx, -vz),
-        (bu, -bv, -bw),
-        (p, -q, -r),
-    )
+    return (py, px, -pz, S * (w + qz), S * (qx + qy), S * (qx - qy), S * (w - qz),
+            bu, -bv, -bw, p, -q, -r)
+
+
+_odometry_fields = odometry_fields.py_func  # the scalar path: Python, no dispatch
+
+
+def state_to_mavlink(x) -> tuple:
+    """One paper 13-state (a sequence of floats) -> the MAVLink quantities, scalar code.
+
+    Returns ``(pos_ned, q_ned_frd, vel_ned, vel_frd, rates_frd)``, each a tuple of floats.
+    The quaternion is normalised; the body velocity is ``R^T v`` (:func:`odometry_fields`).
+    """
+    f = _odometry_fields(*x)
+    return (f[0:3], f[3:7], (x[4], x[3], -x[5]), f[7:10], f[10:13])
 
 
 @njit(cache=True)
 def odometry_fields_rows(X: np.ndarray, out: np.ndarray) -> None:
-    """ODOMETRY's fields of many paper states in one compiled pass, the bits of
-    :func:`state_to_mavlink` (the same operations in the same order): ``X`` (n, 13) paper
-    states, ``out`` (n, 13) gets each one's x, y, z, q[4], vx, vy, vz, rollspeed,
-    pitchspeed, yawspeed in wire order (position NED, attitude FRD -> NED, body FRD)."""
+    """:func:`odometry_fields` of many paper states in one compiled pass: ``X`` (n, 13),
+    ``out`` (n, 13) gets each one's fields in wire order (x, y, z, q[4], vx, vy, vz,
+    rollspeed, pitchspeed, yawspeed)."""
     for i in range(X.shape[0]):
         x = X[i]
-        px, py, pz, vx, vy, vz = x[0], x[1], x[2], x[3], x[4], x[5]
-        w, qx, qy, qz = x[6], x[7], x[8], x[9]
-        n = 1.0 / math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
-        w, qx, qy, qz = w * n, qx * n, qy * n, qz * n
-        r00 = w * w + qx * qx - qy * qy - qz * qz
-        r01 = 2.0 * (qx * qy - w * qz)
-        r02 = 2.0 * (qx * qz + w * qy)
-        r10 = 2.0 * (qx * qy + w * qz)
-        r11 = w * w - qx * qx + qy * qy - qz * qz
-        r12 = 2.0 * (qy * qz - w * qx)
-        r20 = 2.0 * (qx * qz - w * qy)
-        r21 = 2.0 * (qy * qz + w * qx)
-        r22 = w * w - qx * qx - qy * qy + qz * qz
+        f = odometry_fields(x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], x[9],
+                            x[10], x[11], x[12])
         o = out[i]
-        o[0], o[1], o[2] = py, px, -pz
-        o[3], o[4], o[5], o[6] = S * (w + qz), S * (qx + qy), S * (qx - qy), S * (w - qz)
-        o[7] = r00 * vx + r10 * vy + r20 * vz
-        o[8] = -(r01 * vx + r11 * vy + r21 * vz)
-        o[9] = -(r02 * vx + r12 * vy + r22 * vz)
-        o[10], o[11], o[12] = x[10], -x[11], -x[12]
+        for j in range(13):
+            o[j] = f[j]
+
+
+@njit(cache=True)
+def paper_state(x: float, y: float, z: float, a: float, b: float, c: float, d: float,
+                u: float, v: float, wz: float, p: float, q: float, r: float) -> tuple:
+    """The paper 13-state of ODOMETRY's fields in wire order (frame LOCAL_NED, child frame
+    BODY_FRD): the inverse of :func:`odometry_fields` up to the quaternion's
+    normalisation. One source for the scalar path (:func:`state_from_odometry`) and the
+    compiled one (:func:`states_from_odometry_rows`)."""
+    w, qx, qy, qz = S * (a + d), S * (b + c), S * (b - c), S * (a - d)  # quat_ned_to_paper
+    n = 1.0 / math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
+    w, qx, qy, qz = w * n, qx * n, qy * n, qz * n
+    v_, wz = -v, -wz  # FRD -> FLU
+    # earth velocity = R1(q) v_body
+    return (y, x, -z,
+            (w * w + qx * qx - qy * qy - qz * qz) * u + 2.0 * (qx * qy - w * qz) * v_
+            + 2.0 * (qx * qz + w * qy) * wz,
+            2.0 * (qx * qy + w * qz) * u + (w * w - qx * qx + qy * qy - qz * qz) * v_
+            + 2.0 * (qy * qz - w * qx) * wz,
+            2.0 * (qx * qz - w * qy) * u + 2.0 * (qy * qz + w * qx) * v_
+            + (w * w - qx * qx - qy * qy + qz * qz) * wz,
+            w, qx, qy, qz, p, -q, -r)
+
+
+_paper_state = paper_state.py_func  # the scalar path: Python, no dispatch
 
 
 def state_from_odometry(pos_ned, q_ned_frd, vel_frd, rates_frd) -> np.ndarray:
     """Paper 13-state from ODOMETRY's fields (frame LOCAL_NED, child frame BODY_FRD).
 
-    Scalar code (it runs for every aircraft at every control step on the ground side); the
-    inverse of :func:`state_to_mavlink` up to the quaternion's normalisation.
+    Scalar code (it runs for every aircraft at every control step on the ground side):
+    :func:`paper_state`.
     """
-    a, b, c, d = q_ned_frd
-    w, x, y, z = S * (a + d), S * (b + c), S * (b - c), S * (a - d)  # quat_ned_to_paper
-    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w * n, x * n, y * n, z * n
-    u, v_, wz = vel_frd[0], -vel_frd[1], -vel_frd[2]  # FRD -> FLU
-    # earth velocity = R1(q) v_body
-    return np.array((
-        pos_ned[1], pos_ned[0], -pos_ned[2],
-        (w * w + x * x - y * y - z * z) * u + 2 * (x * y - w * z) * v_
-        + 2 * (x * z + w * y) * wz,
-        2 * (x * y + w * z) * u + (w * w - x * x + y * y - z * z) * v_
-        + 2 * (y * z - w * x) * wz,
-        2 * (x * z - w * y) * u + 2 * (y * z + w * x) * v_
-        + (w * w - x * x - y * y + z * z) * wz,
-        w, x, y, z, rates_frd[0], -rates_frd[1], -rates_frd[2]), dtype=float)
+    return np.array(_paper_state(*pos_ned, *q_ned_frd, *vel_frd, *rates_frd), dtype=float)
 
 
 @njit(cache=True)
 def states_from_odometry_rows(F: np.ndarray, out: np.ndarray) -> None:
-    """:func:`state_from_odometry` of many ODOMETRY messages in one compiled pass, bit for
-    bit (the same operations in the same order): ``F`` (n, 13) holds each message's fields
-    in wire order (x, y, z, q[4], vx, vy, vz, rollspeed, pitchspeed, yawspeed), ``out``
-    (n, 13) gets the paper states."""
+    """:func:`paper_state` of many ODOMETRY messages in one compiled pass: ``F`` (n, 13)
+    holds each message's fields in wire order (x, y, z, q[4], vx, vy, vz, rollspeed,
+    pitchspeed, yawspeed), ``out`` (n, 13) gets the paper states."""
     for i in range(F.shape[0]):
         f = F[i]
-        a, b, c, d = f[3], f[4], f[5], f[6]
-        w, x, y, z = S * (a + d), S * (b + c), S * (b - c), S * (a - d)
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        w, x, y, z = w * n, x * n, y * n, z * n
-        u, v_, wz = f[7], -f[8], -f[9]
+        x = paper_state(f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9], f[10],
+                        f[11], f[12])
         o = out[i]
-        o[0], o[1], o[2] = f[1], f[0], -f[2]
-        o[3] = ((w * w + x * x - y * y - z * z) * u + 2.0 * (x * y - w * z) * v_
-                + 2.0 * (x * z + w * y) * wz)
-        o[4] = (2.0 * (x * y + w * z) * u + (w * w - x * x + y * y - z * z) * v_
-                + 2.0 * (y * z - w * x) * wz)
-        o[5] = (2.0 * (x * z - w * y) * u + 2.0 * (y * z + w * x) * v_
-                + (w * w - x * x - y * y + z * z) * wz)
-        o[6], o[7], o[8], o[9] = w, x, y, z
-        o[10], o[11], o[12] = f[10], -f[11], -f[12]
+        for j in range(13):
+            o[j] = x[j]
 
 
 def state_from_local_position(pos_ned, vel_ned, q_ned_frd, rates_frd) -> np.ndarray:
