@@ -136,13 +136,23 @@ def state_records(aircraft_ids, sequences, times_s, order: int, flags, X: np.nda
     rec["aircraft_id"] = aircraft_ids
     rec["sequence"] = sequences
     rec["time_s"] = times_s
-    d = rec["data"]
+    state_floats(X, order, acceleration, jerk, out=rec["data"])
+    return rec
+
+
+def state_floats(X: np.ndarray, order: int, acceleration: np.ndarray | None = None,
+                 jerk: np.ndarray | None = None, *, unsent: float = math.nan,
+                 out: np.ndarray | None = None) -> np.ndarray:
+    """The 19 payload floats of each 13-state row of ``X`` (m, 13) (the ``data`` of
+    :func:`state_records`): the derivatives an ``order`` does not send are ``unsent``
+    (NaN on the wire); ``out`` (m, 19): where to write them."""
+    d = np.empty((X.shape[0], PAYLOAD_FLOATS)) if out is None else out
     d[:, PAYLOAD_POS] = X[:, 0:3]
     d[:, PAYLOAD_VEL] = X[:, 3:6]
-    d[:, PAYLOAD_ACC] = acceleration if order >= 2 else math.nan
-    d[:, PAYLOAD_JERK] = jerk if order >= 3 else math.nan
+    d[:, PAYLOAD_ACC] = acceleration if order >= 2 else unsent
+    d[:, PAYLOAD_JERK] = jerk if order >= 3 else unsent
     d[:, PAYLOAD_QUAT.start:] = X[:, 6:13]
-    return rec
+    return d
 
 
 def payload_floats(payload: bytes) -> tuple[float, ...]:

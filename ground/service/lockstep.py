@@ -53,15 +53,13 @@ from protocol.frames import states_from_odometry_rows
 from protocol.framing import ODOMETRY_HEAD_DTYPE
 from protocol.params import AUTOPILOT_PARAMS
 from protocol.zenoh_schema import (
-    PAYLOAD_ACC,
     PAYLOAD_FLOATS,
-    PAYLOAD_JERK,
     PAYLOAD_POS,
-    PAYLOAD_QUAT,
     PAYLOAD_VEL,
     decode_fields,
     payload_floats,
     split_records,
+    state_floats,
     state_records,
 )
 from sitl.autopilot import (
@@ -302,13 +300,8 @@ class Lockstep:
         are never decoded again."""
         if len(agents) < BATCH_MIN:
             payloads = [a.sample(order) for a in agents]
-            rows = np.zeros((len(agents), PAYLOAD_FLOATS))  # the payloads' floats
-            rows[:, PAYLOAD_POS.start:PAYLOAD_VEL.stop] = X[:, 0:6]
-            if order >= 2:
-                rows[:, PAYLOAD_ACC] = acc
-            if order >= 3:
-                rows[:, PAYLOAD_JERK] = jerk
-            rows[:, PAYLOAD_QUAT.start:] = X[:, 6:13]
+            # the payloads' floats, the derivatives not sent zeroed (never read, Remark 4.2)
+            rows = state_floats(X, order, acc, jerk, unsent=0.0)
         else:
             rec = state_records([a.aircraft_id for a in agents], [a.step for a in agents],
                                 [a.time_s for a in agents], order, [a.flags for a in agents],
@@ -321,6 +314,14 @@ class Lockstep:
             publish(payload, a.aircraft_id, echo=False)
         self._take_own_rows(agents, order, payloads, rows)
 
+    def _table(self, seq: int) -> tuple[np.ndarray, list[int], list]:
+        """Step ``seq``'s sample table, made when its first sample comes."""
+        tab = self.tables.get(seq)
+        if tab is None:
+            n = self.n
+            tab = self.tables[seq] = (np.zeros((n, PAYLOAD_FLOATS)), [0] * n, [None] * n)
+        return tab
+
     def _take_own_rows(self, agents: list[Agent], order: int, payloads: list[bytes],
                        rows: np.ndarray) -> None:
         """:meth:`_take_own` of many samples of one step at once (one table write) when
@@ -330,10 +331,7 @@ class Lockstep:
         ks = [a.aircraft_id - 1 for a in agents]
         if (self.step <= seq <= self.step + STEP_WINDOW and all(a.step == seq for a in agents)
                 and all(0 <= k < n for k in ks)):
-            tab = self.tables.get(seq)
-            if tab is None:
-                tab = self.tables[seq] = (np.zeros((n, PAYLOAD_FLOATS)), [0] * n, [None] * n)
-            T, have, taken = tab
+            T, have, taken = self._table(seq)
             before = order - 1
             if all(have[k] == before for k in ks) and len(set(ks)) == len(ks):
                 T[ks] = rows
@@ -359,11 +357,7 @@ class Lockstep:
         seq = a.step
         step = self.step
         if 0 <= k < self.n and step <= seq <= step + STEP_WINDOW:
-            tab = self.tables.get(seq)
-            if tab is None:
-                n = self.n
-                tab = self.tables[seq] = (np.zeros((n, PAYLOAD_FLOATS)), [0] * n, [None] * n)
-            T, have, taken = tab
+            T, have, taken = self._table(seq)
             # A row at order - 1 is ours: our order-1 sample replaces anyone's, and anyone's
             # of a higher order leaves the row above.
             if have[k] == order - 1:
@@ -397,10 +391,7 @@ class Lockstep:
             if seq > step + STEP_WINDOW:
                 self.out_of_window += 1
                 continue
-            tab = self.tables.get(seq)
-            if tab is None:
-                tab = self.tables[seq] = (np.zeros((n, PAYLOAD_FLOATS)), [0] * n, [None] * n)
-            T, have, taken = tab
+            T, have, taken = self._table(seq)
             had = have[k]
             if had:
                 m = 3 * min(order, had) + 3  # the fields both samples carry

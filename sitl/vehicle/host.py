@@ -291,17 +291,14 @@ class Host:
         clock, the next telemetry (``odometry``: its payload, made in the batch), the step
         counts; an error there is logged and counted as a datagram's error on its own
         would be, never the end of the host."""
+        self._guarded(i, self._finish_step, i, physics, odometry)
+
+    def _finish_step(self, i: int, physics, odometry: bytes | None) -> None:
         v = self.vehicles[i]
-        try:
-            if physics is not None:
-                physics()
-            v.end_step(odometry)
-            self._recount(i, v.t_us)
-        except Shutdown:
-            raise
-        except Exception:  # noqa: BLE001 - one vehicle's error must not stop the others
-            log.exception("error ending the step of sysid %s", v.sysid)
-            v.counters["QS_RX_BAD"] += 1
+        if physics is not None:
+            physics()
+        v.end_step(odometry)
+        self._recount(i, v.t_us)
 
     def _guarded(self, i: int, f, *args) -> bool:
         """``f(*args)`` for vehicle ``i``; an error is logged and counted as in
