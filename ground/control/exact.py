@@ -33,13 +33,14 @@ from numba import njit
 from ground.control import jets as jt
 from ground.control.preliminaries import beta_derivatives
 from sitl.model.quaternion import (
-    R1,
-    cross,
-    matTvec,
-    matvec,
-    quat_conjugate,
-    quat_from_euler,
-    quat_multiply,
+    R1_t,
+    cross_t,
+    m9,
+    matTvec_t,
+    matvec_t,
+    quat_conjugate_t,
+    quat_from_euler_t,
+    quat_multiply_t,
 )
 
 if TYPE_CHECKING:  # params imports the flyable gains, which import this module
@@ -217,8 +218,8 @@ def stage1(
 
 
 @njit(**_JIT)
-def desired_attitude(s1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """alpha_q (24) and its body-frame rate vartheta (49) with d/dt vartheta.
+def desired_attitude_t(s1: np.ndarray):
+    """alpha_q (24) and its body-frame rate vartheta (49) with d/dt vartheta, as tuples.
 
     vartheta = W(alpha_phi, alpha_theta) d/dt alpha_eta2 with W the matrix of (49); its
     derivative by the product rule from the second-order jets of alpha.
@@ -226,32 +227,54 @@ def desired_attitude(s1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
     ph, ph1, ph2 = s1[S1_ALPHA], s1[S1_ALPHA + 1], s1[S1_ALPHA + 2]
     th, th1, th2 = s1[S1_ALPHA + 3], s1[S1_ALPHA + 4], s1[S1_ALPHA + 5]
     ps, ps1, ps2 = s1[S1_ALPHA + 6], s1[S1_ALPHA + 7], s1[S1_ALPHA + 8]
-    alpha_q = quat_from_euler(ph, th, ps)
+    alpha_q = quat_from_euler_t(ph, th, ps)
     sf, cf = math.sin(ph), math.cos(ph)
     st, ct = math.sin(th), math.cos(th)
-    vt = np.array([
+    vt = (
         ph1 - st * ps1,
         cf * th1 + ct * sf * ps1,
         -sf * th1 + ct * cf * ps1,
-    ])
-    vt_dot = np.array([
+    )
+    vt_dot = (
         ph2 - ct * th1 * ps1 - st * ps2,
         -sf * ph1 * th1 + cf * th2 + (-st * th1 * sf + ct * cf * ph1) * ps1 + ct * sf * ps2,
         -cf * ph1 * th1 - sf * th2 + (-st * th1 * cf - ct * sf * ph1) * ps1 + ct * cf * ps2,
-    ])
+    )
     return alpha_q, vt, vt_dot
+
+
+@njit(**_JIT)
+def desired_attitude(s1: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`desired_attitude_t` as arrays: alpha_q (24), vartheta (49), d/dt vartheta."""
+    alpha_q, vt, vt_dot = desired_attitude_t(s1)
+    return np.array(alpha_q), np.array(vt), np.array(vt_dot)
+
+
+@njit(**_JIT)
+def error_quaternion_t(alpha_q, q):
+    """z = conj(alpha_q) (x) q, which is exactly (51) (errata item 6: not Q of (54))."""
+    return quat_multiply_t(quat_conjugate_t(alpha_q), q)
 
 
 @njit(**_JIT)
 def error_quaternion(alpha_q: np.ndarray, q: np.ndarray) -> np.ndarray:
     """z = conj(alpha_q) (x) q, which is exactly (51) (errata item 6: not Q of (54))."""
-    return quat_multiply(quat_conjugate(alpha_q), q)
+    return np.array(error_quaternion_t(alpha_q, q))
+
+
+@njit(**_JIT)
+def B_matrix_t(z):
+    """B(z) of errata item 3 as a row-major 9-tuple: R1(z) e3 - e3 = B(z) zbar, so Psi0 = 0
+    in (59)."""
+    return (2.0 * z[3], 2.0 * z[0], 2.0 * 0.0, 2.0 * -z[0], 2.0 * z[3], 2.0 * 0.0,
+            2.0 * -z[1], 2.0 * -z[2], 2.0 * 0.0)
 
 
 @njit(**_JIT)
 def B_matrix(z: np.ndarray) -> np.ndarray:
     """B(z) of errata item 3: R1(z) e3 - e3 = B(z) zbar, so Psi0 = 0 in (59)."""
-    return 2.0 * np.array([[z[3], z[0], 0.0], [-z[0], z[3], 0.0], [-z[1], -z[2], 0.0]])
+    b = B_matrix_t(z)
+    return np.array([[b[0], b[1], b[2]], [b[3], b[4], b[5]], [b[6], b[7], b[8]]])
 
 
 @njit(**_JIT)
@@ -267,53 +290,77 @@ def stage2_exact(
     the attitude part of V2 (60), (z0-1)^2 + |zbar|^2 + 0.5 omegatilde^T Gamma^-1 omegatilde;
     the attitude error angle; omegabar and its derivative; R1(z)^T vartheta and its
     derivative (the last four for the derivative tests and the logs).
+
+    Vectors are tuples (no allocation but the returned tau): each component is the
+    arithmetic of the array form, in its order.
     """
-    m, J, c2, Gamma = cp.mass[i], cp.J[i], cp.c2, cp.Gamma
-    alpha_q, vt, vt_dot = desired_attitude(s1)
-    z = error_quaternion(alpha_q, q)
+    m, J, c2, Gamma = cp.mass[i], m9(cp.J[i]), cp.c2, cp.Gamma
+    alpha_q, vt, vt_dot = desired_attitude_t(s1)
+    z = error_quaternion_t(alpha_q, q)
     z0 = z[0]
-    zb = z[1:4]
-    Rz = R1(z)
-    vt_b = matTvec(Rz, vt)  # desired rate in the body frame
-    w_e = w - vt_b
+    zb = (z[1], z[2], z[3])
+    Rz = R1_t(z)
+    vt_b = matTvec_t(Rz, vt)  # desired rate in the body frame
+    w_e = (w[0] - vt_b[0], w[1] - vt_b[1], w[2] - vt_b[2])
     z0_dot = -0.5 * (zb[0] * w_e[0] + zb[1] * w_e[1] + zb[2] * w_e[2])  # (55)
-    zb_dot = 0.5 * (z0 * w_e + cross(zb, w_e))
-    z_dot = np.array([z0_dot, zb_dot[0], zb_dot[1], zb_dot[2]])
+    c = cross_t(zb, w_e)
+    zb_dot = (0.5 * (z0 * w_e[0] + c[0]), 0.5 * (z0 * w_e[1] + c[1]),
+              0.5 * (z0 * w_e[2] + c[2]))
+    z_dot = (z0_dot, zb_dot[0], zb_dot[1], zb_dot[2])
 
     f, f1 = s1[S1_F], s1[S1_F + 1]
-    y = np.empty(3)
-    y_dot = np.empty(3)
-    for k in range(3):
-        Dk, Dk1 = s1[S1_D + 3 * k], s1[S1_D + 3 * k + 1]
-        Ok, Ok1 = s1[S1_OMEGA + 3 * k], s1[S1_OMEGA + 3 * k + 1]
-        y[k] = Dk * Ok
-        y_dot[k] = Dk1 * Ok + Dk * Ok1
-    Ra = R1(alpha_q)
-    B = B_matrix(z)
-    B_dot = B_matrix(z_dot)
-    RaTy = matTvec(Ra, y)
+    D0, D01 = s1[S1_D], s1[S1_D + 1]
+    D1, D11 = s1[S1_D + 3], s1[S1_D + 4]
+    D2, D21 = s1[S1_D + 6], s1[S1_D + 7]
+    O0, O01 = s1[S1_OMEGA], s1[S1_OMEGA + 1]
+    O1, O11 = s1[S1_OMEGA + 3], s1[S1_OMEGA + 4]
+    O2, O21 = s1[S1_OMEGA + 6], s1[S1_OMEGA + 7]
+    y = (D0 * O0, D1 * O1, D2 * O2)
+    y_dot = (D01 * O0 + D0 * O01, D11 * O1 + D1 * O11, D21 * O2 + D2 * O21)
+    Ra = R1_t(alpha_q)
+    B = B_matrix_t(z)
+    B_dot = B_matrix_t(z_dot)
+    RaTy = matTvec_t(Ra, y)
     # d/dt Ra^T = -S(vartheta) Ra^T since alpha_q' = R2(alpha_q) vartheta (48).
-    RaTy_dot = -cross(vt, RaTy) + matTvec(Ra, y_dot)
-    Psi = (f / m) * matTvec(B, RaTy)  # (59)
-    Psi_dot = (f1 / m) * matTvec(B, RaTy) + (f / m) * (
-        matTvec(B_dot, RaTy) + matTvec(B, RaTy_dot)
-    )
-    wbar = -(0.5 + c2) * zb - Psi  # (61), Psi0 = 0
-    wbar_dot = -(0.5 + c2) * zb_dot - Psi_dot
-    w_tilde = w_e - wbar
-    tau_ie = wbar_dot - Gamma * Gamma * w_tilde - Gamma * zb  # (63)
-    vt_b_dot = matTvec(Rz, vt_dot) - cross(w, vt_b)
-    Jw = matvec(J, w)
-    tau = cross(w, Jw) + matvec(J, vt_b_dot + tau_ie)  # (58) corrected
+    c = cross_t(vt, RaTy)
+    r = matTvec_t(Ra, y_dot)
+    RaTy_dot = (-c[0] + r[0], -c[1] + r[1], -c[2] + r[2])
+    fm, f1m = f / m, f1 / m
+    BRy = matTvec_t(B, RaTy)
+    Bd = matTvec_t(B_dot, RaTy)
+    Bdy = matTvec_t(B, RaTy_dot)
+    Psi = (fm * BRy[0], fm * BRy[1], fm * BRy[2])  # (59)
+    Psi_dot = (f1m * BRy[0] + fm * (Bd[0] + Bdy[0]), f1m * BRy[1] + fm * (Bd[1] + Bdy[1]),
+               f1m * BRy[2] + fm * (Bd[2] + Bdy[2]))
+    h = -(0.5 + c2)
+    wbar = (h * zb[0] - Psi[0], h * zb[1] - Psi[1], h * zb[2] - Psi[2])  # (61), Psi0 = 0
+    wbar_dot = (h * zb_dot[0] - Psi_dot[0], h * zb_dot[1] - Psi_dot[1],
+                h * zb_dot[2] - Psi_dot[2])
+    w_tilde = (w_e[0] - wbar[0], w_e[1] - wbar[1], w_e[2] - wbar[2])
+    G0, G1, G2 = Gamma[0], Gamma[1], Gamma[2]
+    tau_ie = (wbar_dot[0] - G0 * G0 * w_tilde[0] - G0 * zb[0],  # (63)
+              wbar_dot[1] - G1 * G1 * w_tilde[1] - G1 * zb[1],
+              wbar_dot[2] - G2 * G2 * w_tilde[2] - G2 * zb[2])
+    r = matTvec_t(Rz, vt_dot)
+    c = cross_t(w, vt_b)
+    vt_b_dot = (r[0] - c[0], r[1] - c[1], r[2] - c[2])
+    Jw = matvec_t(J, w)
+    c = cross_t(w, Jw)
+    r = matvec_t(J, (vt_b_dot[0] + tau_ie[0], vt_b_dot[1] + tau_ie[1],
+                     vt_b_dot[2] + tau_ie[2]))
+    tau = np.empty(3)
+    for k in range(3):
+        tau[k] = c[k] + r[k]  # (58) corrected
     out_diag[D_V2] = (z0 - 1.0) ** 2 + zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2 + 0.5 * (
-        w_tilde[0] ** 2 / Gamma[0] + w_tilde[1] ** 2 / Gamma[1] + w_tilde[2] ** 2 / Gamma[2]
+        w_tilde[0] ** 2 / G0 + w_tilde[1] ** 2 / G1 + w_tilde[2] ** 2 / G2
     )
     out_diag[D_ATT_ERR] = 2.0 * math.atan2(math.sqrt(zb[0] ** 2 + zb[1] ** 2 + zb[2] ** 2),
                                            abs(z0))
-    out_diag[D_WBAR:D_WBAR + 3] = wbar
-    out_diag[D_WBAR_DOT:D_WBAR_DOT + 3] = wbar_dot
-    out_diag[D_VT_B:D_VT_B + 3] = vt_b
-    out_diag[D_VT_B_DOT:D_VT_B_DOT + 3] = vt_b_dot
+    for k in range(3):
+        out_diag[D_WBAR + k] = wbar[k]
+        out_diag[D_WBAR_DOT + k] = wbar_dot[k]
+        out_diag[D_VT_B + k] = vt_b[k]
+        out_diag[D_VT_B_DOT + k] = vt_b_dot[k]
     return f, tau
 
 
@@ -327,19 +374,19 @@ def thrust_derivative(order: int, q: np.ndarray, w: np.ndarray, s1: np.ndarray,
     has zero rate).
     """
     m, f_cap, g = cp.mass[i], cp.f_cap[i], cp.g[i]
-    R = R1(q)
+    R = R1_t(q)
     fa, fa_dot = s1[S1_F], s1[S1_F + 1]
     if fa > f_cap:
         fa, fa_dot = f_cap, 0.0
     out = np.empty(3)
     if order == 0:
         for k in range(3):
-            out[k] = fa / m * R[k, 2]
+            out[k] = fa / m * R[3 * k + 2]
         out[2] -= g
     else:
         # R (omega x e3) = R [w1, -w0, 0]
         for k in range(3):
-            out[k] = (fa_dot * R[k, 2] + fa * (R[k, 0] * w[1] - R[k, 1] * w[0])) / m
+            out[k] = (fa_dot * R[3 * k + 2] + fa * (R[3 * k] * w[1] - R[3 * k + 1] * w[0])) / m
     return out
 
 

@@ -48,8 +48,8 @@ from ground.control.exact import (
     D_VT_B_DOT,
     D_WBAR,
     D_WBAR_DOT,
-    desired_attitude,
-    error_quaternion,
+    desired_attitude_t,
+    error_quaternion_t,
 )
 from sitl.autopilot.allocation import (  # moved to the onboard autopilot; re-exported
     SAT_CLAMP,
@@ -58,9 +58,9 @@ from sitl.autopilot.allocation import (  # moved to the onboard autopilot; re-ex
     SAT_YAW,
     allocate_thrust_priority,
 )
-from sitl.autopilot.attitude import _shortest_arc, attitude_rate_setpoint, attitude_stage
-from sitl.autopilot.rate import rate_torque
-from sitl.model.quaternion import R1, cross, matTvec
+from sitl.autopilot.attitude import _shortest_arc, attitude_rate_setpoint, attitude_stage_t
+from sitl.autopilot.rate import rate_torque_t
+from sitl.model.quaternion import R1_t, cross_t, m9, matTvec_t
 
 if TYPE_CHECKING:  # params imports FlyableGains from here
     from ground.control.params import ControlParams
@@ -108,25 +108,33 @@ def flyable_stage2(
     derivative. cp: the controller's parameters (:class:`ground.control.params.ControlParams`),
     the aircraft is its row ``i``.
     """
-    J, P, yaw_weight, rate_k = cp.J[i], cp.P, cp.yaw_weight, cp.rate_k
+    J, P, yaw_weight, rate_k = m9(cp.J[i]), cp.P, cp.yaw_weight, cp.rate_k
     rate_max, accel_ff_max = cp.rate_max, cp.accel_ff_max
-    alpha_q, vt, vt_dot = desired_attitude(s1)
-    z = error_quaternion(alpha_q, q)
-    Rz = R1(z)
-    vt_b = matTvec(Rz, vt)
-    vt_b_dot = matTvec(Rz, vt_dot) - cross(w, vt_b)
-    rate_sp = attitude_stage(q, alpha_q, P, yaw_weight, vt_b, rate_max)
-    a_ff = np.empty(3)
+    # tuples throughout (the array forms' arithmetic, no allocation but tau)
+    alpha_q, vt, vt_dot = desired_attitude_t(s1)
+    z = error_quaternion_t(alpha_q, q)
+    Rz = R1_t(z)
+    vt_b = matTvec_t(Rz, vt)
+    r = matTvec_t(Rz, vt_dot)
+    c = cross_t(w, vt_b)
+    vt_b_dot = (r[0] - c[0], r[1] - c[1], r[2] - c[2])
+    rate_sp = attitude_stage_t(q, alpha_q, P, yaw_weight, vt_b, rate_max)
+    a_ff = (min(accel_ff_max, max(-accel_ff_max, vt_b_dot[0])),
+            min(accel_ff_max, max(-accel_ff_max, vt_b_dot[1])),
+            min(accel_ff_max, max(-accel_ff_max, vt_b_dot[2])))
+    # the autopilot's rate core, K_I = K_D = 0
+    t = rate_torque_t(w, rate_sp, J, rate_k, a_ff)
+    tau = np.empty(3)
     for k in range(3):
-        a_ff[k] = min(accel_ff_max, max(-accel_ff_max, vt_b_dot[k]))
-    tau = rate_torque(w, rate_sp, J, rate_k, a_ff)  # the autopilot's rate core, K_I = K_D = 0
+        tau[k] = t[k]
     out_diag[D_V2] = (z[0] - 1.0) ** 2 + z[1] ** 2 + z[2] ** 2 + z[3] ** 2
     out_diag[D_ATT_ERR] = 2.0 * math.atan2(math.sqrt(z[1] ** 2 + z[2] ** 2 + z[3] ** 2),
                                          abs(z[0]))
-    out_diag[D_WBAR:D_WBAR + 3] = rate_sp
-    out_diag[D_WBAR_DOT:D_WBAR_DOT + 3] = 0.0
-    out_diag[D_VT_B:D_VT_B + 3] = vt_b
-    out_diag[D_VT_B_DOT:D_VT_B_DOT + 3] = vt_b_dot
+    for k in range(3):
+        out_diag[D_WBAR + k] = rate_sp[k]
+        out_diag[D_WBAR_DOT + k] = 0.0
+        out_diag[D_VT_B + k] = vt_b[k]
+        out_diag[D_VT_B_DOT + k] = vt_b_dot[k]
     return tau
 
 

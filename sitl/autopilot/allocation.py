@@ -41,8 +41,10 @@ def allocate_thrust_priority(
         f = 4.0 * f_min
         flags |= SAT_COLLECTIVE
     base = 0.25 * f
-    rp = np.array([-0.5 * tau[1] / L, -0.5 * tau[0] / L, 0.5 * tau[1] / L, 0.5 * tau[0] / L])
-    yw = 0.25 * tau[2] / E * np.array([-1.0, 1.0, -1.0, 1.0])
+    # tuples: the array arithmetic without its allocations (one per operation)
+    rp = (-0.5 * tau[1] / L, -0.5 * tau[0] / L, 0.5 * tau[1] / L, 0.5 * tau[0] / L)
+    t = 0.25 * tau[2] / E
+    yw = (t * -1.0, t * 1.0, t * -1.0, t * 1.0)
     s_rp = 1.0
     for k in range(4):
         if rp[k] > 0.0 and base + rp[k] > f_max:
@@ -52,21 +54,22 @@ def allocate_thrust_priority(
     s_rp = max(0.0, s_rp)
     if s_rp < 1.0:
         flags |= SAT_ROLL_PITCH
-    out = base + s_rp * rp
+    mid = (base + s_rp * rp[0], base + s_rp * rp[1], base + s_rp * rp[2], base + s_rp * rp[3])
     s_y = 1.0
     for k in range(4):
-        if yw[k] > 0.0 and out[k] + yw[k] > f_max:
-            s_y = min(s_y, (f_max - out[k]) / yw[k])
-        elif yw[k] < 0.0 and out[k] + yw[k] < f_min:
-            s_y = min(s_y, (f_min - out[k]) / yw[k])
+        if yw[k] > 0.0 and mid[k] + yw[k] > f_max:
+            s_y = min(s_y, (f_max - mid[k]) / yw[k])
+        elif yw[k] < 0.0 and mid[k] + yw[k] < f_min:
+            s_y = min(s_y, (f_min - mid[k]) / yw[k])
     s_y = max(0.0, s_y)
     if s_y < 1.0:
         flags |= SAT_YAW
-    out = out + s_y * yw
+    out = np.empty(4)
     for k in range(4):
-        if out[k] > f_max + 1e-12 or out[k] < f_min - 1e-12:
+        v = mid[k] + s_y * yw[k]
+        if v > f_max + 1e-12 or v < f_min - 1e-12:
             flags |= SAT_CLAMP
-        out[k] = min(f_max, max(f_min, out[k]))
+        out[k] = min(f_max, max(f_min, v))
     return out, flags
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from sitl.autopilot.allocation import SAT_CLAMP, SAT_COLLECTIVE, SAT_ROLL_PITCH, SAT_YAW
-from sitl.model.quaternion import cross, matvec
+from sitl.model.quaternion import cross_t, m9, matvec_t
 
 _JIT = {"cache": True}
 
@@ -35,8 +35,18 @@ def rate_torque(
 ) -> np.ndarray:
     """``tau = w x J w + J (kp (rate_sp - w) + acc)`` [N m]: ``acc`` is every other angular
     acceleration term [rad/s^2] (feed-forward, integral, derivative)."""
-    Jw = matvec(J, w)
-    return cross(w, Jw) + matvec(J, kp * (rate_sp - w) + acc)
+    return np.array(rate_torque_t(w, rate_sp, m9(J), kp, acc))
+
+
+@njit(**_JIT)
+def rate_torque_t(w, rate_sp, J, kp: np.ndarray, acc):
+    """:func:`rate_torque` as a tuple, ``J`` a row-major 9-tuple
+    (``sitl.model.quaternion.m9``): the same arithmetic, no allocation."""
+    Jw = matvec_t(J, w)
+    c = cross_t(w, Jw)
+    r = matvec_t(J, (kp[0] * (rate_sp[0] - w[0]) + acc[0], kp[1] * (rate_sp[1] - w[1]) + acc[1],
+                     kp[2] * (rate_sp[2] - w[2]) + acc[2]))
+    return (c[0] + r[0], c[1] + r[1], c[2] + r[2])
 
 
 @njit(**_JIT)
@@ -73,4 +83,4 @@ def rate_pid_torque(
     return tau
 
 
-__all__ = ["rate_torque", "rate_pid_torque"]
+__all__ = ["rate_torque", "rate_torque_t", "rate_pid_torque"]
