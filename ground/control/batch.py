@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ground.control.exact import DIAG_SIZE, S1_SIZE, stage1, thrust_derivative
+from ground.control.exact import DIAG_SIZE, S1_SIZE, stage1, thrust_derivative_t
 from ground.control.params import ControlParams, stack_params
 from ground.control.swarm import (
     AT_SIZE,
@@ -30,27 +30,27 @@ from ground.control.swarm import (
     attitude_diagnostics,
     attitude_setpoint,
 )
-from sitl.model.quaternion import quat_normalize
+from sitl.model.quaternion import quat_normalize_t
 from sitl.model.state import POS, QUAT, RATE, VEL
 
 _JIT = {"cache": True}
 
 
 @njit(**_JIT)
-def _gather(table: np.ndarray, use_row: np.ndarray, c0: int) -> np.ndarray:
-    m = 0
-    for j in range(use_row.shape[0]):
-        if use_row[j]:
-            m += 1
-    out = np.empty((m, 3))
+def _gather(table: np.ndarray, use_row: np.ndarray, orders: int, nb: np.ndarray) -> int:
+    """The neighbours' rows of ``table`` (``use_row``, ascending id) into ``nb[o, :m]``
+    (o = 0: positions, 1: velocities, 2: accelerations, 3: jerks; the first ``orders``);
+    ``m``. ``nb`` (4, N, 3) is the pass's work space: no allocation per agent."""
     r = 0
     for j in range(use_row.shape[0]):
         if use_row[j]:
-            out[r, 0] = table[j, c0]
-            out[r, 1] = table[j, c0 + 1]
-            out[r, 2] = table[j, c0 + 2]
+            for o in range(orders):
+                c0 = 3 * o
+                nb[o, r, 0] = table[j, c0]
+                nb[o, r, 1] = table[j, c0 + 1]
+                nb[o, r, 2] = table[j, c0 + 2]
             r += 1
-    return out
+    return r
 
 
 @njit(**_JIT)
@@ -135,15 +135,17 @@ def batch_pass(order: int, X: np.ndarray, acc: np.ndarray, table: np.ndarray,
     cp: the local agents' parameters (row i: agent i); s1_out: (n, S1_SIZE) work rows.
     """
     z3 = np.zeros(3)
+    nb = np.empty((4, table.shape[0], 3))
+    zn = np.zeros((table.shape[0], 3))
+    chi = np.empty(table.shape[0])
+    no_chi = np.empty(0)
     for i in range(X.shape[0]):
-        nb_p = _gather(table, use[i], 0)
-        nb_v = _gather(table, use[i], 3)
-        zn = np.zeros_like(nb_p)
-        q = quat_normalize(X[i, QUAT])
+        m = _gather(table, use[i], 2 + order, nb)
+        nb_p, nb_v = nb[0, :m], nb[1, :m]
+        q = quat_normalize_t(X[i, QUAT])
         if order == 0:
-            chi = np.empty(nb_p.shape[0])
-            stage1(X[i, POS], X[i, VEL], z3, z3, nb_p, nb_v, zn, zn, -1, eta_d[i], psi_d,
-                   cp, i, s1_out[i], chi)
+            stage1(X[i, POS], X[i, VEL], z3, z3, nb_p, nb_v, zn[:m], zn[:m], -1, eta_d[i],
+                   psi_d, cp, i, s1_out[i], chi[:m])
             r = 0
             for j in range(use.shape[1]):
                 if use[i, j]:
@@ -152,10 +154,10 @@ def batch_pass(order: int, X: np.ndarray, acc: np.ndarray, table: np.ndarray,
                 else:
                     chi_out[i, j] = math.inf
         else:
-            nb_a = _gather(table, use[i], 6)
-            stage1(X[i, POS], X[i, VEL], acc[i], z3, nb_p, nb_v, nb_a, zn, -1, eta_d[i],
-                   psi_d, cp, i, s1_out[i], np.empty(0))
-        out[i] = thrust_derivative(order, q, X[i, RATE], s1_out[i], cp, i)
+            stage1(X[i, POS], X[i, VEL], acc[i], z3, nb_p, nb_v, nb[2, :m], zn[:m], -1,
+                   eta_d[i], psi_d, cp, i, s1_out[i], no_chi)
+        d = thrust_derivative_t(order, q, X[i, RATE], s1_out[i], cp, i)
+        out[i, 0], out[i, 1], out[i, 2] = d[0], d[1], d[2]
 
 
 @njit(**_JIT)
@@ -166,14 +168,13 @@ def batch_command(X: np.ndarray, acc: np.ndarray, jerk: np.ndarray, table: np.nd
     """Pass 3 of every local agent: the full stage-1 row, stage 2 and the rotor thrusts
     (``AircraftControl.command`` of each). rotors: (n, 4); sat: (n,) int;
     s1_out: (n, S1_SIZE); diag_out: (n, DIAG_SIZE)."""
+    nb = np.empty((4, table.shape[0], 3))
+    no_chi = np.empty(0)
     for i in range(X.shape[0]):
-        nb_p = _gather(table, use[i], 0)
-        nb_v = _gather(table, use[i], 3)
-        nb_a = _gather(table, use[i], 6)
-        nb_j = _gather(table, use[i], 9)
-        q = quat_normalize(X[i, QUAT])
-        stage1(X[i, POS], X[i, VEL], acc[i], jerk[i], nb_p, nb_v, nb_a, nb_j, -1, eta_d[i],
-               psi_d, cp, i, s1_out[i], np.empty(0))
+        m = _gather(table, use[i], 4, nb)
+        q = quat_normalize_t(X[i, QUAT])
+        stage1(X[i, POS], X[i, VEL], acc[i], jerk[i], nb[0, :m], nb[1, :m], nb[2, :m],
+               nb[3, :m], -1, eta_d[i], psi_d, cp, i, s1_out[i], no_chi)
         r, flags = aircraft_command(s1_out[i], q, X[i, RATE], cp, i, diag_out[i])
         rotors[i] = r
         sat[i] = flags
@@ -188,14 +189,13 @@ def batch_attitude(X: np.ndarray, acc: np.ndarray, jerk: np.ndarray, table: np.n
     attitude setpoint (``ground.control.swarm.attitude_setpoint``, rows ``at_out`` (n,
     AT_SIZE), attitude lead rows ``lead`` (n, 3)) with the diagnostics; the onboard
     autopilot does the rest."""
+    nb = np.empty((4, table.shape[0], 3))
+    no_chi = np.empty(0)
     for i in range(X.shape[0]):
-        nb_p = _gather(table, use[i], 0)
-        nb_v = _gather(table, use[i], 3)
-        nb_a = _gather(table, use[i], 6)
-        nb_j = _gather(table, use[i], 9)
-        q = quat_normalize(X[i, QUAT])
-        stage1(X[i, POS], X[i, VEL], acc[i], jerk[i], nb_p, nb_v, nb_a, nb_j, -1, eta_d[i],
-               psi_d, cp, i, s1_out[i], np.empty(0))
+        m = _gather(table, use[i], 4, nb)
+        q = quat_normalize_t(X[i, QUAT])
+        stage1(X[i, POS], X[i, VEL], acc[i], jerk[i], nb[0, :m], nb[1, :m], nb[2, :m],
+               nb[3, :m], -1, eta_d[i], psi_d, cp, i, s1_out[i], no_chi)
         attitude_setpoint(s1_out[i], cp, i, lead[i], at_out[i])
         attitude_diagnostics(s1_out[i], q, X[i, RATE], diag_out[i])
 

@@ -106,7 +106,7 @@ def stage1(
     m, g = cp.mass[i], cp.g[i]
     K, C1, d, a, b, chi_floor = cp.K, cp.C1, cp.d, cp.a, cp.b, cp.chi_floor
     # Tracking errors (19) as jets: e = (e, e', e''), ve = (ve, ve', ve'').
-    work = np.empty((6, 3, 3))  # one allocation for every jet vector below
+    work = np.empty((7, 3, 3))  # one allocation for every jet vector below
     e = work[0]
     ve = work[1]
     gi = work[2]  # Delta_i v_ie, componentwise ve + 0.5 ve^3
@@ -128,7 +128,8 @@ def stage1(
         Om[k, 1] = 2.0 * K[k] * e[k, 1] + gi[k, 1]
         Om[k, 2] = 2.0 * K[k] * e[k, 2] + gi[k, 2]
         out[S1_W + k] = Om[k, 0]
-    rep = np.zeros(3)
+    rep = work[6, 0]
+    rep[:] = 0.0
     beta_sum = 0.0
     chi_min = math.inf
     n_guard = 0
@@ -365,6 +366,22 @@ def stage2_exact(
 
 
 @njit(**_JIT)
+def thrust_derivative_t(order: int, q, w, s1: np.ndarray, cp: ControlParams, i: int):
+    """:func:`thrust_derivative` as a tuple (no allocation)."""
+    m, f_cap, g = cp.mass[i], cp.f_cap[i], cp.g[i]
+    R = R1_t(q)
+    fa, fa_dot = s1[S1_F], s1[S1_F + 1]
+    if fa > f_cap:
+        fa, fa_dot = f_cap, 0.0
+    if order == 0:
+        return (fa / m * R[2], fa / m * R[5], fa / m * R[8] - g)
+    # R (omega x e3) = R [w1, -w0, 0]
+    return ((fa_dot * R[2] + fa * (R[0] * w[1] - R[1] * w[0])) / m,
+            (fa_dot * R[5] + fa * (R[3] * w[1] - R[4] * w[0])) / m,
+            (fa_dot * R[8] + fa * (R[6] * w[1] - R[7] * w[0])) / m)
+
+
+@njit(**_JIT)
 def thrust_derivative(order: int, q: np.ndarray, w: np.ndarray, s1: np.ndarray,
                       cp: ControlParams, i: int) -> np.ndarray:
     """The aircraft's acceleration (order 0) or jerk (order 1) under its stage-1 thrust.
@@ -373,21 +390,7 @@ def thrust_derivative(order: int, q: np.ndarray, w: np.ndarray, s1: np.ndarray,
     The applied thrust is f of the stage-1 row, limited to ``cp.f_cap[i]`` (a capped thrust
     has zero rate).
     """
-    m, f_cap, g = cp.mass[i], cp.f_cap[i], cp.g[i]
-    R = R1_t(q)
-    fa, fa_dot = s1[S1_F], s1[S1_F + 1]
-    if fa > f_cap:
-        fa, fa_dot = f_cap, 0.0
-    out = np.empty(3)
-    if order == 0:
-        for k in range(3):
-            out[k] = fa / m * R[3 * k + 2]
-        out[2] -= g
-    else:
-        # R (omega x e3) = R [w1, -w0, 0]
-        for k in range(3):
-            out[k] = (fa_dot * R[3 * k + 2] + fa * (R[3 * k] * w[1] - R[3 * k + 1] * w[0])) / m
-    return out
+    return np.array(thrust_derivative_t(order, q, w, s1, cp, i))
 
 
 @njit(**_JIT)

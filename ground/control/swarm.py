@@ -40,15 +40,15 @@ from ground.control.exact import (
     D_WBAR_DOT,
     S1_F,
     allocate_rotors,
-    desired_attitude,
-    error_quaternion,
+    desired_attitude_t,
+    error_quaternion_t,
     stage1,
     stage2_exact,
-    thrust_derivative,
+    thrust_derivative_t,
 )
 from ground.control.flyable import allocate_thrust_priority, flyable_stage2
 from ground.control.params import ControlParams
-from sitl.model.quaternion import R1, cross, matTvec, quat_multiply, quat_normalize
+from sitl.model.quaternion import R1_t, cross_t, matTvec_t, quat_multiply_t, quat_normalize
 from sitl.model.state import POS, QUAT, RATE, VEL
 
 _JIT = {"cache": True}
@@ -102,10 +102,9 @@ def swarm_stage1(
         if order == 2:
             break
         for i in range(n):
-            if order == 0:
-                ACC[i] = thrust_derivative(0, Q[i], W[i], S1[i], cp, i)
-            else:
-                JERK[i] = thrust_derivative(1, Q[i], W[i], S1[i], cp, i)
+            d = thrust_derivative_t(order, Q[i], W[i], S1[i], cp, i)
+            D = ACC if order == 0 else JERK
+            D[i, 0], D[i, 1], D[i, 2] = d[0], d[1], d[2]
 
 
 @njit(**_JIT)
@@ -156,20 +155,19 @@ def attitude_setpoint(s1: np.ndarray, cp: ControlParams, i: int, lead: np.ndarra
     With ``lead = 1 / (MC_ROLL_P, MC_PITCH_P, MC_YAW_P MC_YAW_WEIGHT)`` the vehicle's
     attitude P loop, tracking alpha_q, asks for the rate ``r + yr R1^T e3 = vartheta``: the
     full feed-forward (to first order in d). ``lead = 0``: alpha_q itself."""
-    alpha_q, vt, _ = desired_attitude(s1)
+    alpha_q, vt, _ = desired_attitude_t(s1)
     thrust = s1[S1_F] / (4.0 * cp.f_max[i])
-    Ra = R1(alpha_q)
-    yr = Ra[2, 0] * vt[0] + Ra[2, 1] * vt[1] + Ra[2, 2] * vt[2]
+    Ra = R1_t(alpha_q)
+    yr = Ra[6] * vt[0] + Ra[7] * vt[1] + Ra[8] * vt[2]
     q = alpha_q
     if lead[0] != 0.0 or lead[1] != 0.0 or lead[2] != 0.0:
-        d = np.empty(3)
-        for k in range(3):
-            d[k] = lead[k] * (vt[k] - yr * Ra[2, k])
+        d = (lead[0] * (vt[0] - yr * Ra[6]), lead[1] * (vt[1] - yr * Ra[7]),
+             lead[2] * (vt[2] - yr * Ra[8]))
         ang = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
         if ang > 0.0:
             sh = math.sin(0.5 * ang) / ang
-            q = quat_multiply(alpha_q, np.array([math.cos(0.5 * ang), sh * d[0], sh * d[1],
-                                                 sh * d[2]]))
+            q = quat_multiply_t(alpha_q, (math.cos(0.5 * ang), sh * d[0], sh * d[1],
+                                          sh * d[2]))
     for k in range(4):
         out[AT_Q + k] = q[k]
     out[AT_THRUST] = min(1.0, max(0.0, thrust))
@@ -203,17 +201,19 @@ def attitude_diagnostics(s1: np.ndarray, q: np.ndarray, w: np.ndarray, diag: np.
     """The stage-2 diagnostics (``D_*``) the log and V2 read, for the attitude link: the
     attitude error terms and angle of z = conj(alpha_q) (x) q and R1(z)^T vartheta with its
     derivative (what the rotor link would feed forward); no rate setpoint (onboard)."""
-    alpha_q, vt, vt_dot = desired_attitude(s1)
-    z = error_quaternion(alpha_q, q)
-    Rz = R1(z)
-    vt_b = matTvec(Rz, vt)
-    vt_b_dot = matTvec(Rz, vt_dot) - cross(w, vt_b)
+    alpha_q, vt, vt_dot = desired_attitude_t(s1)
+    z = error_quaternion_t(alpha_q, q)
+    Rz = R1_t(z)
+    vt_b = matTvec_t(Rz, vt)
+    r = matTvec_t(Rz, vt_dot)
+    c = cross_t(w, vt_b)
     diag[D_V2] = (z[0] - 1.0) ** 2 + z[1] ** 2 + z[2] ** 2 + z[3] ** 2
     diag[D_ATT_ERR] = 2.0 * math.atan2(math.sqrt(z[1] ** 2 + z[2] ** 2 + z[3] ** 2), abs(z[0]))
-    diag[D_WBAR:D_WBAR + 3] = 0.0
-    diag[D_WBAR_DOT:D_WBAR_DOT + 3] = 0.0
-    diag[D_VT_B:D_VT_B + 3] = vt_b
-    diag[D_VT_B_DOT:D_VT_B_DOT + 3] = vt_b_dot
+    for k in range(3):
+        diag[D_WBAR + k] = 0.0
+        diag[D_WBAR_DOT + k] = 0.0
+        diag[D_VT_B + k] = vt_b[k]
+        diag[D_VT_B_DOT + k] = r[k] - c[k]
 
 
 @njit(**_JIT)
