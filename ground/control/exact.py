@@ -258,6 +258,20 @@ def error_quaternion_t(alpha_q, q):
 
 
 @njit(**_JIT)
+def body_feedforward_t(s1: np.ndarray, q, w):
+    """From a stage-1 row, attitude ``q`` and rates ``w``: alpha_q (24), vartheta (49),
+    z (51), vartheta in the body frame R1(z)^T vartheta and its derivative
+    R1(z)^T d/dt vartheta - omega x R1(z)^T vartheta; tuples."""
+    alpha_q, vt, vt_dot = desired_attitude_t(s1)
+    z = error_quaternion_t(alpha_q, q)
+    Rz = R1_t(z)
+    vt_b = matTvec_t(Rz, vt)
+    r = matTvec_t(Rz, vt_dot)
+    c = cross_t(w, vt_b)
+    return alpha_q, vt, z, vt_b, (r[0] - c[0], r[1] - c[1], r[2] - c[2])
+
+
+@njit(**_JIT)
 def error_quaternion(alpha_q: np.ndarray, q: np.ndarray) -> np.ndarray:
     """z = conj(alpha_q) (x) q, which is exactly (51) (errata item 6: not Q of (54))."""
     return np.array(error_quaternion_t(alpha_q, q))
@@ -296,12 +310,9 @@ def stage2_exact(
     arithmetic of the array form, in its order.
     """
     m, J, c2, Gamma = cp.mass[i], m9(cp.J[i]), cp.c2, cp.Gamma
-    alpha_q, vt, vt_dot = desired_attitude_t(s1)
-    z = error_quaternion_t(alpha_q, q)
+    alpha_q, vt, z, vt_b, vt_b_dot = body_feedforward_t(s1, q, w)
     z0 = z[0]
     zb = (z[1], z[2], z[3])
-    Rz = R1_t(z)
-    vt_b = matTvec_t(Rz, vt)  # desired rate in the body frame
     w_e = (w[0] - vt_b[0], w[1] - vt_b[1], w[2] - vt_b[2])
     z0_dot = -0.5 * (zb[0] * w_e[0] + zb[1] * w_e[1] + zb[2] * w_e[2])  # (55)
     c = cross_t(zb, w_e)
@@ -342,9 +353,6 @@ def stage2_exact(
     tau_ie = (wbar_dot[0] - G0 * G0 * w_tilde[0] - G0 * zb[0],  # (63)
               wbar_dot[1] - G1 * G1 * w_tilde[1] - G1 * zb[1],
               wbar_dot[2] - G2 * G2 * w_tilde[2] - G2 * zb[2])
-    r = matTvec_t(Rz, vt_dot)
-    c = cross_t(w, vt_b)
-    vt_b_dot = (r[0] - c[0], r[1] - c[1], r[2] - c[2])
     Jw = matvec_t(J, w)
     c = cross_t(w, Jw)
     r = matvec_t(J, (vt_b_dot[0] + tau_ie[0], vt_b_dot[1] + tau_ie[1],

@@ -48,8 +48,7 @@ from ground.control.exact import (
     D_VT_B_DOT,
     D_WBAR,
     D_WBAR_DOT,
-    desired_attitude_t,
-    error_quaternion_t,
+    body_feedforward_t,
 )
 from sitl.autopilot.allocation import (  # moved to the onboard autopilot; re-exported
     SAT_CLAMP,
@@ -60,7 +59,7 @@ from sitl.autopilot.allocation import (  # moved to the onboard autopilot; re-ex
 )
 from sitl.autopilot.attitude import _shortest_arc, attitude_rate_setpoint, attitude_stage_t
 from sitl.autopilot.rate import rate_torque_t
-from sitl.model.quaternion import R1_t, cross_t, m9, matTvec_t
+from sitl.model.quaternion import m9
 
 if TYPE_CHECKING:  # params imports FlyableGains from here
     from ground.control.params import ControlParams
@@ -111,13 +110,7 @@ def flyable_stage2(
     J, P, yaw_weight, rate_k = m9(cp.J[i]), cp.P, cp.yaw_weight, cp.rate_k
     rate_max, accel_ff_max = cp.rate_max, cp.accel_ff_max
     # tuples throughout (the array forms' arithmetic, no allocation but tau)
-    alpha_q, vt, vt_dot = desired_attitude_t(s1)
-    z = error_quaternion_t(alpha_q, q)
-    Rz = R1_t(z)
-    vt_b = matTvec_t(Rz, vt)
-    r = matTvec_t(Rz, vt_dot)
-    c = cross_t(w, vt_b)
-    vt_b_dot = (r[0] - c[0], r[1] - c[1], r[2] - c[2])
+    alpha_q, _, z, vt_b, vt_b_dot = body_feedforward_t(s1, q, w)
     rate_sp = attitude_stage_t(q, alpha_q, P, yaw_weight, vt_b, rate_max)
     a_ff = (min(accel_ff_max, max(-accel_ff_max, vt_b_dot[0])),
             min(accel_ff_max, max(-accel_ff_max, vt_b_dot[1])),

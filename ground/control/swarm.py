@@ -40,15 +40,15 @@ from ground.control.exact import (
     D_WBAR_DOT,
     S1_F,
     allocate_rotors,
+    body_feedforward_t,
     desired_attitude_t,
-    error_quaternion_t,
     stage1,
     stage2_exact,
     thrust_derivative_t,
 )
 from ground.control.flyable import allocate_thrust_priority, flyable_stage2
 from ground.control.params import ControlParams
-from sitl.model.quaternion import R1_t, cross_t, matTvec_t, quat_multiply_t, quat_normalize
+from sitl.model.quaternion import R1_t, quat_multiply_t, quat_normalize
 from sitl.model.state import POS, QUAT, RATE, VEL
 
 _JIT = {"cache": True}
@@ -201,19 +201,14 @@ def attitude_diagnostics(s1: np.ndarray, q: np.ndarray, w: np.ndarray, diag: np.
     """The stage-2 diagnostics (``D_*``) the log and V2 read, for the attitude link: the
     attitude error terms and angle of z = conj(alpha_q) (x) q and R1(z)^T vartheta with its
     derivative (what the rotor link would feed forward); no rate setpoint (onboard)."""
-    alpha_q, vt, vt_dot = desired_attitude_t(s1)
-    z = error_quaternion_t(alpha_q, q)
-    Rz = R1_t(z)
-    vt_b = matTvec_t(Rz, vt)
-    r = matTvec_t(Rz, vt_dot)
-    c = cross_t(w, vt_b)
+    _, _, z, vt_b, vt_b_dot = body_feedforward_t(s1, q, w)
     diag[D_V2] = (z[0] - 1.0) ** 2 + z[1] ** 2 + z[2] ** 2 + z[3] ** 2
     diag[D_ATT_ERR] = 2.0 * math.atan2(math.sqrt(z[1] ** 2 + z[2] ** 2 + z[3] ** 2), abs(z[0]))
     for k in range(3):
         diag[D_WBAR + k] = 0.0
         diag[D_WBAR_DOT + k] = 0.0
         diag[D_VT_B + k] = vt_b[k]
-        diag[D_VT_B_DOT + k] = r[k] - c[k]
+        diag[D_VT_B_DOT + k] = vt_b_dot[k]
 
 
 @njit(**_JIT)
