@@ -29,7 +29,6 @@ PACKAGES = ("protocol", "sitl", "ground")
 #: what a module that defines a kernel contains (the seeds of the closure)
 _KERNEL_MARKS = (b"njit", b"@jit", b"vectorize", b"cfunc")
 _FROM = re.compile(r"from\s+((?:protocol|sitl|ground)(?:\.\w+)*)\s+import\s+\(?([\w\s,]*)")
-_PARENS = re.compile(r"import\s*\(([^)]*)\)")  # a list over several lines, onto one
 _PLAIN = re.compile(r"import\s+((?:protocol|sitl|ground)(?:\.\w+)*)")
 
 
@@ -46,9 +45,8 @@ def _module_names(root: Path, files) -> dict[str, Path]:
 
 def _imports(modules: dict[str, Path], text: str) -> set[Path]:
     """The files of our modules that ``text`` imports (``from a.b import c``: a/b and, when
-    it is a module, a/b/c)."""
+    it is a module, a/b/c; a parenthesised list is read to its line's end)."""
     out = set()
-    text = _PARENS.sub(lambda m: "import " + " ".join(m.group(1).split()), text)
     for line in text.splitlines():
         line = line.strip()
         if line.startswith("from "):

@@ -272,11 +272,24 @@ def body_feedforward_t(s1: np.ndarray, q, w):
 
 
 @njit(**_JIT)
+def error_quaternion(alpha_q: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """z = conj(alpha_q) (x) q, which is exactly (51) (errata item 6: not Q of (54))."""
+    return np.array(error_quaternion_t(alpha_q, q))
+
+
+@njit(**_JIT)
 def B_matrix_t(z):
     """B(z) of errata item 3 as a row-major 9-tuple: R1(z) e3 - e3 = B(z) zbar, so Psi0 = 0
     in (59)."""
     return (2.0 * z[3], 2.0 * z[0], 2.0 * 0.0, 2.0 * -z[0], 2.0 * z[3], 2.0 * 0.0,
             2.0 * -z[1], 2.0 * -z[2], 2.0 * 0.0)
+
+
+@njit(**_JIT)
+def B_matrix(z: np.ndarray) -> np.ndarray:
+    """B(z) of errata item 3: R1(z) e3 - e3 = B(z) zbar, so Psi0 = 0 in (59)."""
+    b = B_matrix_t(z)
+    return np.array([[b[0], b[1], b[2]], [b[3], b[4], b[5]], [b[6], b[7], b[8]]])
 
 
 @njit(**_JIT)
